@@ -1,0 +1,148 @@
+"""The 2-DOF arm in the vertical plane: kinematics, Jacobian and Lagrangian dynamics (CasADi SX).
+
+Conventions: the base joint is the origin, ``x`` is horizontal and ``y`` points up; ``q1`` is the
+angle of link 1 from the horizontal and ``q2`` the angle of link 2 relative to link 1, both
+counter-clockwise.  In the paper's "inverse elbow" configuration ``q2 < 0``.
+
+Only the kinetic and potential energies are written; CasADi derives the rest:
+``M = d^2 T / d dq^2``, ``c = (dM/dt) dq - dT/dq`` (the vector ``C(q, dq) dq``) and
+``g = dV/dq``, so that ``M ddq + c + g = tau``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+
+from pbsm.params import Arm
+
+__all__ = [
+    "energies",
+    "forward_kinematics",
+    "jacobian",
+    "mass_matrix",
+    "coriolis",
+    "gravity",
+    "forward_dynamics",
+    "inverse_kinematics",
+    "elbow_position",
+]
+
+
+def _points(arm: Arm, q: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """Elbow, tip and the two centres of mass for joint angles ``q``."""
+    l1, l2 = arm.link1.length_m, arm.link2.length_m
+    c1, c2 = arm.link1.com_m, arm.link2.com_m
+    u1 = ca.vertcat(ca.cos(q[0]), ca.sin(q[0]))
+    u2 = ca.vertcat(ca.cos(q[0] + q[1]), ca.sin(q[0] + q[1]))
+    elbow = l1 * u1
+    return elbow, elbow + l2 * u2, c1 * u1, elbow + c2 * u2
+
+
+@functools.lru_cache(maxsize=8)
+def energies(arm: Arm) -> ca.Function:
+    """``arm_energy(q, dq) -> (T, V)``: kinetic and potential energy (J), ``V = 0`` at ``y = 0``."""
+    q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+    _, _, p1, p2 = _points(arm, q)
+    v1, v2 = ca.jtimes(p1, q, dq), ca.jtimes(p2, q, dq)
+    w1, w2 = dq[0], dq[0] + dq[1]
+    kin = 0.5 * (
+        arm.link1.mass_kg * ca.dot(v1, v1)
+        + arm.link1.inertia_kg_m2 * w1**2
+        + arm.link2.mass_kg * ca.dot(v2, v2)
+        + arm.link2.inertia_kg_m2 * w2**2
+    )
+    pot = arm.gravity_m_s2 * (arm.link1.mass_kg * p1[1] + arm.link2.mass_kg * p2[1])
+    return ca.Function("arm_energy", [q, dq], [kin, pot], ["q", "dq"], ["T", "V"])
+
+
+@functools.lru_cache(maxsize=8)
+def forward_kinematics(arm: Arm) -> ca.Function:
+    """``arm_fk(q) -> r``: tip position (m)."""
+    q = ca.SX.sym("q", 2)
+    return ca.Function("arm_fk", [q], [_points(arm, q)[1]], ["q"], ["r"])
+
+
+@functools.lru_cache(maxsize=8)
+def elbow_position(arm: Arm) -> ca.Function:
+    """``arm_elbow(q) -> e``: elbow position (m), for drawing the arm."""
+    q = ca.SX.sym("q", 2)
+    return ca.Function("arm_elbow", [q], [_points(arm, q)[0]], ["q"], ["e"])
+
+
+@functools.lru_cache(maxsize=8)
+def jacobian(arm: Arm) -> ca.Function:
+    """``arm_jacobian(q) -> J``: ``dr/dq`` of the tip, derived by CasADi (the ``J`` of ``tau = J^T F``)."""
+    q = ca.SX.sym("q", 2)
+    return ca.Function("arm_jacobian", [q], [ca.jacobian(forward_kinematics(arm)(q), q)], ["q"], ["J"])
+
+
+@functools.lru_cache(maxsize=8)
+def mass_matrix(arm: Arm) -> ca.Function:
+    """``arm_mass(q) -> M``: the Hessian of the kinetic energy in ``dq``."""
+    q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+    kin, _ = energies(arm)(q, dq)
+    mass, _ = ca.hessian(kin, dq)
+    return ca.Function("arm_mass", [q], [ca.simplify(mass)], ["q"], ["M"])
+
+
+@functools.lru_cache(maxsize=8)
+def coriolis(arm: Arm) -> ca.Function:
+    """``arm_coriolis(q, dq) -> c``: ``C(q, dq) dq = (dM/dt) dq - dT/dq`` from Lagrange's equations."""
+    q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+    kin, _ = energies(arm)(q, dq)
+    momentum = ca.mtimes(mass_matrix(arm)(q), dq)
+    c = ca.jtimes(momentum, q, dq) - ca.gradient(kin, q)
+    return ca.Function("arm_coriolis", [q, dq], [c], ["q", "dq"], ["c"])
+
+
+@functools.lru_cache(maxsize=8)
+def gravity(arm: Arm) -> ca.Function:
+    """``arm_gravity(q) -> g``: ``dV/dq``, the joint torque (N m) that holds the arm still."""
+    q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+    _, pot = energies(arm)(q, dq)
+    g = ca.gradient(pot, q)
+    return ca.Function("arm_gravity", [q], [g], ["q"], ["g"])
+
+
+@functools.lru_cache(maxsize=8)
+def forward_dynamics(arm: Arm) -> ca.Function:
+    """``arm_accel(q, dq, tau) -> ddq``: ``M^{-1} (tau - c - g)`` (2x2 solve)."""
+    q, dq, tau = ca.SX.sym("q", 2), ca.SX.sym("dq", 2), ca.SX.sym("tau", 2)
+    rhs = tau - coriolis(arm)(q, dq) - gravity(arm)(q)
+    ddq = ca.solve(mass_matrix(arm)(q), rhs)
+    return ca.Function("arm_accel", [q, dq, tau], [ddq], ["q", "dq", "tau"], ["ddq"])
+
+
+def inverse_kinematics(arm: Arm, r) -> np.ndarray:
+    """Joint angles (rad) that put the tip at ``r`` (m), on the inverse-elbow branch ``q2 <= 0``.
+
+    ``r`` may be one point ``(2,)`` or many ``(N, 2)``.
+
+    Raises
+    ------
+    ValueError
+        For a point outside the annulus ``|l1 - l2| <= |r| <= l1 + l2`` or a non-finite point.
+    """
+    pts = np.asarray(r, dtype=float)
+    flat = np.atleast_2d(pts)
+    if flat.shape[-1] != 2:
+        raise ValueError(f"r has shape {pts.shape}; a point is (2,) and many points are (N, 2)")
+    l1, l2 = arm.link1.length_m, arm.link2.length_m
+    dist = np.hypot(flat[:, 0], flat[:, 1])
+    bad = ~np.isfinite(dist) | (dist > l1 + l2) | (dist < abs(l1 - l2))
+    if np.any(bad):
+        x, y = flat[np.argmax(bad)]
+        raise ValueError(
+            f"tip point ({x:.4g}, {y:.4g}) m is unreachable; the distance from the base must lie in "
+            f"[{abs(l1 - l2):.4g}, {l1 + l2:.4g}] m"
+        )
+    cos2 = np.clip((dist**2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0, 1.0)
+    q2 = -np.arccos(cos2)
+    q1 = np.arctan2(flat[:, 1], flat[:, 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    q1 = (q1 + math.pi) % (2 * math.pi) - math.pi
+    out = np.column_stack([q1, q2])
+    return out[0] if pts.ndim == 1 else out

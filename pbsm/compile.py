@@ -1,0 +1,83 @@
+"""Compile CasADi functions to a shared library in a content-hash cache and load them back.
+
+A library is named after the SHA-256 of its C source and the compiler command, so a changed
+function never reuses a stale build (a ``.so`` rebuilt at the same path while loaded would keep the
+old code).  With no C compiler the functions run in CasADi's virtual machine, and a warning says so
+once per process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+
+__all__ = ["CFLAGS", "cache_dir", "c_compiler", "generate_source", "compile_functions"]
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+_warned = False
+
+
+def cache_dir() -> Path:
+    """The build cache: ``$PBSM_CACHE_DIR`` or ``~/.cache/pbsm``."""
+    return Path(os.environ.get("PBSM_CACHE_DIR", Path.home() / ".cache" / "pbsm"))
+
+
+def c_compiler() -> str | None:
+    """The C compiler to use (``$CC`` or ``gcc`` or ``cc``), or ``None`` when there is none.
+
+    Setting ``PBSM_NO_COMPILE=1`` forces the virtual machine.
+    """
+    if os.environ.get("PBSM_NO_COMPILE") == "1":
+        return None
+    for cand in (os.environ.get("CC"), "gcc", "cc"):
+        if cand and shutil.which(cand):
+            return cand
+    return None
+
+
+def generate_source(functions: Sequence[ca.Function], libname: str) -> tuple[str, str]:
+    """C source and header of ``functions`` in one translation unit named ``libname``."""
+    gen = ca.CodeGenerator(f"{libname}.c", {"with_header": True})
+    for fn in functions:
+        gen.add(fn)
+    with tempfile.TemporaryDirectory() as tmp:
+        gen.generate(tmp + os.sep)
+        return (Path(tmp, f"{libname}.c").read_text(), Path(tmp, f"{libname}.h").read_text())
+
+
+def compile_functions(functions: Sequence[ca.Function], libname: str) -> dict[str, ca.Function]:
+    """Compile ``functions`` into one cached shared library and load each with ``ca.external``.
+
+    Returns the functions by name.  Without a C compiler they are returned as they are (VM).
+    """
+    global _warned
+    cc = c_compiler()
+    if cc is None:
+        if not _warned:
+            warnings.warn("no C compiler found: running CasADi functions in the virtual machine", stacklevel=2)
+            _warned = True
+        return {fn.name(): fn for fn in functions}
+    source, _ = generate_source(functions, libname)
+    cmd = [cc, *CFLAGS]
+    digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    lib = folder / f"{libname}-{digest}.so"
+    if not lib.exists():
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            src = Path(tmp, f"{libname}.c")
+            src.write_text(source)
+            out = Path(tmp, lib.name)
+            proc = subprocess.run([*cmd, str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"compiling {libname} failed:\n{proc.stderr.strip()}")
+            os.replace(out, lib)  # atomic: a concurrent build of the same source is harmless
+    return {fn.name(): ca.external(fn.name(), str(lib)) for fn in functions}

@@ -1,0 +1,368 @@
+"""Typed, validated parameter sets read from ``models/*.toml`` (the only module that reads files).
+
+Every leaf of a parameter file is a table ``{value, unit, source, note}``: the number, its unit
+(checked against the unit the code expects), its provenance (``paper``, ``derived`` or
+``estimate``) and one line saying where it comes from.  The loaders return frozen dataclasses
+whose field names carry the unit (``length_m``); the provenance of every value stays readable
+through :func:`provenance_table`.
+
+Examples
+--------
+>>> from pbsm.params import load_manipulator
+>>> man = load_manipulator()
+>>> man.arm.link1.length_m
+0.3
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "MODELS_DIR",
+    "SOURCES",
+    "Link",
+    "Joint",
+    "Arm",
+    "MuscleGroup",
+    "Pneumatics",
+    "Sensor",
+    "Sampling",
+    "Manipulator",
+    "Method1Gains",
+    "Method2Gains",
+    "DeltaP",
+    "Controllers",
+    "Circle",
+    "Step",
+    "Experiments",
+    "load_manipulator",
+    "load_controllers",
+    "load_experiments",
+    "provenance_table",
+]
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+SOURCES = ("paper", "derived", "estimate")
+_LEAF_KEYS = {"value", "unit", "source", "note"}
+_INF = math.inf
+
+
+def _q(unit: str, lo: float = -_INF, hi: float = _INF, *, lo_open: bool = False) -> Any:
+    """A quantity field: expected ``unit`` and allowed range (``lo < x`` when ``lo_open``)."""
+    return field(metadata={"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open})
+
+
+# --------------------------------------------------------------------------- manipulator
+@dataclass(frozen=True)
+class Link:
+    """One rigid link of the planar arm (centre of mass on the link axis)."""
+
+    length_m: float = _q("m", 0.0, 5.0, lo_open=True)
+    mass_kg: float = _q("kg", 0.0, 100.0, lo_open=True)
+    com_m: float = _q("m", 0.0, 5.0)
+    inertia_kg_m2: float = _q("kg m^2", 0.0, 10.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Joint:
+    """Friction and mechanical end stops of one revolute joint."""
+
+    viscous_friction_N_m_s_rad: float = _q("N m s/rad", 0.0, 100.0)
+    coulomb_friction_N_m: float = _q("N m", 0.0, 100.0)
+    coulomb_smoothing_rad_s: float = _q("rad/s", 0.0, 10.0, lo_open=True)
+    min_deg: float = _q("deg", -180.0, 180.0)
+    max_deg: float = _q("deg", -180.0, 180.0)
+    stop_stiffness_N_m_rad: float = _q("N m/rad", 0.0, 1e5)
+    stop_damping_N_m_s_rad: float = _q("N m s/rad", 0.0, 1e4)
+
+
+@dataclass(frozen=True)
+class Arm:
+    """The 2-DOF arm in the vertical plane: links, joints and gravity."""
+
+    link1: Link
+    link2: Link
+    joint1: Joint
+    joint2: Joint
+    gravity_m_s2: float = _q("m/s^2", 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class MuscleGroup:
+    """The antagonistic PPAM pair of one joint and its attachment geometry.
+
+    In the frame of the proximal body with the joint at the origin, the anchors sit at
+    ``(-anchor_distance_m, +/-anchor_offset_m)`` and the distal attachment points at
+    ``R(theta) (0, +/-lever_m)``, with ``theta = q - neutral_angle_deg``.  The first muscle of the
+    pair (the ``+`` side) pulls ``q`` up.
+    """
+
+    n_series: int = _q("1", 1, 20)
+    l0_m: float = _q("m", 0.0, 1.0, lo_open=True)
+    l0_over_R: float = _q("1", 3.0, 20.0)
+    lever_m: float = _q("m", 0.0, 0.5, lo_open=True)
+    anchor_distance_m: float = _q("m", 0.0, 2.0, lo_open=True)
+    anchor_offset_m: float = _q("m", 0.0, 0.5)
+    neutral_angle_deg: float = _q("deg", -180.0, 180.0)
+    neutral_contraction: float = _q("1", 0.0, 0.4, lo_open=True)
+    hysteresis_fraction: float = _q("1", 0.0, 0.2)
+    hysteresis_contraction: float = _q("1", 0.0, 0.2, lo_open=True)
+    dead_volume_m3: float = _q("m^3", 0.0, 0.01)
+
+
+@dataclass(frozen=True)
+class Pneumatics:
+    """Proportional pressure regulators feeding the muscles (one per muscle)."""
+
+    atmospheric_pressure_bar: float = _q("bar", 0.5, 1.5)
+    min_pressure_bar: float = _q("bar", 0.0, 20.0)
+    max_pressure_bar: float = _q("bar", 0.0, 20.0, lo_open=True)
+    time_constant_s: float = _q("s", 0.0, 1.0, lo_open=True)
+    slew_limit_bar_s: float = _q("bar/s", 0.0, 1e4, lo_open=True)
+    deadband_bar: float = _q("bar", 0.0, 1.0)
+    polytropic_index: float = _q("1", 1.0, 1.67)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Joint angle measurement."""
+
+    encoder_counts_per_rev: int = _q("1", 1, 10**9)
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """Controller sample period and the plant's integration sub-steps per sample."""
+
+    period_s: float = _q("s", 0.0, 0.1, lo_open=True)
+    plant_substeps: int = _q("1", 1, 1000)
+
+
+@dataclass(frozen=True)
+class Manipulator:
+    """Everything the simulated plant needs (``models/manipulator.toml``)."""
+
+    arm: Arm
+    muscles_joint1: MuscleGroup
+    muscles_joint2: MuscleGroup
+    pneumatics: Pneumatics
+    sensor: Sensor
+    sampling: Sampling
+    provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+
+    @property
+    def muscle_groups(self) -> tuple[MuscleGroup, MuscleGroup]:
+        """The pairs of joint 1 (muscles 1, 2) and joint 2 (muscles 3, 4)."""
+        return (self.muscles_joint1, self.muscles_joint2)
+
+
+# --------------------------------------------------------------------------- controllers
+class _GainVector:
+    def gains(self, period_s: float) -> list[float]:
+        """The law's gain vector ``[Kp, Ki, Kd, lambda, limit, T]``."""
+        return [self.kp, self.ki, self.kd, self.lambda_s, self.limit, period_s]
+
+
+@dataclass(frozen=True)
+class Method1Gains(_GainVector):
+    """Cartesian PBSMC gains, Table I (a)."""
+
+    kp: float = _q("N/m", 0.0, 1e6)
+    ki: float = _q("N/(m s)", 0.0, 1e6)
+    kd: float = _q("N s/m", 0.0, 1e6)
+    lambda_s: float = _q("s", 0.0, 100.0)
+    limit: float = _q("N", 0.0, _INF, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Method2Gains(_GainVector):
+    """Joint-space PBSMC gains acting directly on Delta-p, Table I (b)."""
+
+    kp: float = _q("bar/rad", 0.0, 1e3)
+    ki: float = _q("bar/(rad s)", 0.0, 1e3)
+    kd: float = _q("bar s/rad", 0.0, 1e3)
+    lambda_s: float = _q("s", 0.0, 100.0)
+    limit: float = _q("bar", 0.0, _INF, lo_open=True)
+
+
+@dataclass(frozen=True)
+class DeltaP:
+    """The Delta-p approach: mean pressure and the guard of the torque-to-Delta-p division."""
+
+    mean_pressure_bar: float = _q("bar", 0.0, 20.0)
+    min_torque_gain_N_m_bar: float = _q("N m/bar", 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Controllers:
+    """Controller settings (``models/controllers.toml``)."""
+
+    method1: Method1Gains
+    method2: Method2Gains
+    delta_p: DeltaP
+    provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+
+
+# --------------------------------------------------------------------------- experiments
+@dataclass(frozen=True)
+class Circle:
+    """The circular reference of the tracking experiments (paper, IV-D)."""
+
+    diameter_m: float = _q("m", 0.0, 1.2, lo_open=True)
+    centre_x_m: float = _q("m", -1.0, 1.0)
+    centre_y_m: float = _q("m", -1.0, 1.0)
+    period_slow_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    period_fast_s: float = _q("s", 0.0, 1e3, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Step:
+    """The joint step experiment (paper, IV-D, Figs. 7, 8, 14)."""
+
+    q1_low_deg: float = _q("deg", -180.0, 180.0)
+    q1_high_deg: float = _q("deg", -180.0, 180.0)
+    q2_deg: float = _q("deg", -180.0, 180.0)
+
+
+@dataclass(frozen=True)
+class Experiments:
+    """The paper's experiments as data (``models/experiments.toml``)."""
+
+    circle: Circle
+    step: Step
+    provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+
+
+# --------------------------------------------------------------------------- loading
+def _fail(file: Path, key: str, msg: str) -> typing.NoReturn:
+    raise ValueError(f"{file}: {key}: {msg}")
+
+
+def _leaf(file: Path, key: str, raw: Any, meta: dict, kind: type) -> tuple[Any, dict]:
+    if not isinstance(raw, dict):
+        _fail(file, key, "must be a table {value, unit, source, note}")
+    missing = sorted(_LEAF_KEYS - raw.keys())
+    unknown = sorted(raw.keys() - _LEAF_KEYS)
+    if missing:
+        _fail(file, key, f"missing {', '.join(missing)}; a value needs value, unit, source, note")
+    if unknown:
+        _fail(file, key, f"unknown {', '.join(unknown)}; allowed: value, unit, source, note")
+    value, unit, source, note = raw["value"], raw["unit"], raw["source"], raw["note"]
+    if unit != meta["unit"]:
+        _fail(file, key, f"unit {unit!r} is not the expected {meta['unit']!r}")
+    if source not in SOURCES:
+        _fail(file, key, f"source {source!r} is not one of {', '.join(SOURCES)}")
+    if not isinstance(note, str) or not note.strip():
+        _fail(file, key, "note must be a non-empty string saying where the value comes from")
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(file, key, f"value {value!r} must be an integer")
+    else:
+        if value == "inf":
+            value = math.inf
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _fail(file, key, f"value {value!r} must be a number")
+        value = float(value)
+        if math.isnan(value) or (math.isinf(value) and meta["hi"] != _INF):
+            _fail(file, key, f"value {value!r} must be finite")
+    lo, hi = meta["lo"], meta["hi"]
+    bad_lo = value <= lo if meta["lo_open"] else value < lo
+    if bad_lo or value > hi:
+        left = "(" if meta["lo_open"] else "["
+        _fail(file, key, f"value {value!r} is outside the allowed range {left}{lo}, {hi}]")
+    return value, {"value": value, "unit": unit, "source": source, "note": note}
+
+
+def _build(cls: type, table: Any, file: Path, prefix: str, prov: dict) -> Any:
+    where = prefix or "top level"
+    if not isinstance(table, dict):
+        _fail(file, where, "must be a table")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+    unknown = sorted(table.keys() - fields.keys())
+    if unknown:
+        allowed = ", ".join(fields)
+        _fail(file, f"{prefix}.{unknown[0]}" if prefix else unknown[0], f"unknown key; allowed in {where}: {allowed}")
+    values = {}
+    for name, f in fields.items():
+        key = f"{prefix}.{name}" if prefix else name
+        if name not in table:
+            _fail(file, key, "missing")
+        kind = hints[name]
+        if dataclasses.is_dataclass(kind):
+            values[name] = _build(kind, table[name], file, key, prov)
+        else:
+            values[name], prov[key] = _leaf(file, key, table[name], f.metadata, kind)
+    return cls(**values)
+
+
+def _load(cls: type, path: Path | str | None, default: str) -> Any:
+    file, data = _read(path, default)
+    prov: dict = {}
+    obj = _build(cls, data, file, "", prov)
+    rows = tuple({"key": k, **v} for k, v in prov.items())
+    return dataclasses.replace(obj, provenance=rows), file
+
+
+def _read(path: Path | str | None, default: str) -> tuple[Path, dict]:
+    file = Path(path) if path is not None else MODELS_DIR / default
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ValueError(f"{file}: cannot be read ({err.strerror})") from None
+    try:
+        return file, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{file}: not valid TOML ({err})") from None
+
+
+def _check_manipulator(file: Path, man: Manipulator) -> None:
+    for j, joint in (("arm.joint1", man.arm.joint1), ("arm.joint2", man.arm.joint2)):
+        if joint.min_deg >= joint.max_deg:
+            _fail(file, f"{j}.min_deg", f"value {joint.min_deg!r} must be below max_deg {joint.max_deg!r}")
+    for k, link in (("arm.link1", man.arm.link1), ("arm.link2", man.arm.link2)):
+        if link.com_m > link.length_m:
+            _fail(file, f"{k}.com_m", f"value {link.com_m!r} must lie on the link (at most {link.length_m!r})")
+    pn = man.pneumatics
+    if pn.min_pressure_bar >= pn.max_pressure_bar:
+        _fail(file, "pneumatics.min_pressure_bar", f"value {pn.min_pressure_bar!r} must be below max_pressure_bar")
+
+
+def load_manipulator(path: Path | str | None = None) -> Manipulator:
+    """Read and validate a plant parameter file (default ``models/manipulator.toml``).
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the key and what is allowed, for an unknown or missing key, a wrong
+        unit, source or type, or a non-finite or out-of-range value.
+    """
+    man, file = _load(Manipulator, path, "manipulator.toml")
+    _check_manipulator(file, man)
+    return man
+
+
+def load_controllers(path: Path | str | None = None) -> Controllers:
+    """Read and validate a controller parameter file (default ``models/controllers.toml``)."""
+    ctl, _ = _load(Controllers, path, "controllers.toml")
+    return ctl
+
+
+def load_experiments(path: Path | str | None = None) -> Experiments:
+    """Read and validate the experiment definitions (default ``models/experiments.toml``)."""
+    exp, _ = _load(Experiments, path, "experiments.toml")
+    return exp
+
+
+def provenance_table(params: Manipulator | Controllers | Experiments) -> list[dict]:
+    """Rows ``{key, value, unit, source, note}`` of a loaded parameter set, in file order."""
+    if not params.provenance:
+        raise ValueError("provenance is known only for parameter sets returned by the loaders")
+    return [dict(row) for row in params.provenance]

@@ -1,0 +1,117 @@
+"""The simulated manipulator: continuous ODE of arm, muscles and regulators, and its RK4 step.
+
+State ``x`` (12): ``q`` (2, rad), ``dq`` (2, rad/s), gauge pressures ``p`` (4, bar) and hysteresis
+states ``z`` (4).  Inputs: pressure set points ``p_ref`` (4, bar) and an external force on the tip
+``f_tip`` (2, N; the hand of the push test).  The joint torque is
+
+    tau = sum_i p_i m_i(q) (1 - h z_i) + tau_friction + tau_stops + J^T f_tip,
+
+and ``M ddq + c + g = tau`` (see :mod:`pbsm.arm`).  End stops are stiff spring-dampers beyond the
+joint limits; friction is viscous plus a smoothed Coulomb term.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+
+from pbsm import actuation, arm, pneumatics
+from pbsm.params import Joint, Manipulator
+
+__all__ = ["N_STATES", "Q", "DQ", "P", "Z", "plant_ode", "rk4_step", "plant_step", "initial_state"]
+
+N_STATES = 12
+Q, DQ, P, Z = slice(0, 2), slice(2, 4), slice(4, 8), slice(8, 12)
+
+
+def _joint_torque_passive(joint: Joint, q, dq, friction: bool, end_stops: bool):
+    tau = ca.SX(0.0)
+    if end_stops:
+        lo, hi = math.radians(joint.min_deg), math.radians(joint.max_deg)
+        over, under = ca.fmax(q - hi, 0.0), ca.fmax(lo - q, 0.0)
+        tau -= joint.stop_stiffness_N_m_rad * (over - under)
+        if friction:
+            touching = ca.if_else(over + under > 0, 1.0, 0.0)
+            tau -= joint.stop_damping_N_m_s_rad * touching * dq
+    if friction:
+        tau -= joint.viscous_friction_N_m_s_rad * dq
+        tau -= joint.coulomb_friction_N_m * ca.tanh(dq / joint.coulomb_smoothing_rad_s)
+    return tau
+
+
+@functools.lru_cache(maxsize=16)
+def plant_ode(
+    man: Manipulator, actuation_on: bool = True, friction: bool = True, end_stops: bool = True
+) -> ca.Function:
+    """``plant_ode(x, p_ref, f_tip) -> xdot``, the continuous plant.
+
+    ``actuation_on=False`` removes the muscle torque, ``friction=False`` the joint friction, the
+    end-stop damping and the hysteresis, and ``end_stops=False`` the stops: with all three off the
+    arm is the bare Lagrangian system, whose energy the RK4 step must conserve.
+    """
+    x, p_ref, f_tip = ca.SX.sym("x", N_STATES), ca.SX.sym("p_ref", 4), ca.SX.sym("f_tip", 2)
+    q, dq, p, z = x[Q], x[DQ], x[P], x[Z]
+    a = man.arm
+    groups = [man.muscles_joint1, man.muscles_joint1, man.muscles_joint2, man.muscles_joint2]
+
+    m = actuation.torque_functions(man)(q)
+    _, _, dl = actuation.muscle_geometry(man)(q)
+    vol = actuation.muscle_volumes(man)(q)
+    vol_rate = ca.jtimes(vol, q, dq)
+    tau = ca.SX.zeros(2)
+    dp, dz = [], []
+    for i, mg in enumerate(groups):
+        j = i // 2
+        eps_rate = -dl[i] * dq[j] / (mg.n_series * mg.l0_m)
+        factor = pneumatics.hysteresis_factor(mg, z[i]) if friction else 1.0
+        if actuation_on:
+            tau[j] += p[i] * m[i] * factor
+        dp.append(pneumatics.regulator_rate(man.pneumatics, p[i], p_ref[i], vol[i], vol_rate[i]))
+        dz.append(pneumatics.hysteresis_rate(mg, z[i], eps_rate) if friction else ca.SX(0.0))
+    for j, joint in enumerate((a.joint1, a.joint2)):
+        tau[j] += _joint_torque_passive(joint, q[j], dq[j], friction, end_stops)
+    tau += ca.mtimes(arm.jacobian(a)(q).T, f_tip)
+    ddq = arm.forward_dynamics(a)(q, dq, tau)
+    xdot = ca.vertcat(dq, ddq, *dp, *dz)
+    return ca.Function("plant_ode", [x, p_ref, f_tip], [xdot], ["x", "p_ref", "f_tip"], ["xdot"])
+
+
+def rk4_step(ode: ca.Function, dt: float, substeps: int, name: str) -> ca.Function:
+    """Classical RK4 over ``dt`` in ``substeps`` equal steps, inputs held (zero-order hold)."""
+    args = [ca.SX.sym(ode.name_in(i), ode.sparsity_in(i)) for i in range(ode.n_in())]
+    x, u = args[0], args[1:]
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = ode(x, *u)
+        k2 = ode(x + h / 2 * k1, *u)
+        k3 = ode(x + h / 2 * k2, *u)
+        k4 = ode(x + h * k3, *u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, args, [x], [ode.name_in(i) for i in range(ode.n_in())], ["x_next"])
+
+
+@functools.lru_cache(maxsize=16)
+def plant_step(
+    man: Manipulator,
+    actuation_on: bool = True,
+    friction: bool = True,
+    end_stops: bool = True,
+    substeps: int | None = None,
+) -> ca.Function:
+    """``plant_step(x, p_ref, f_tip) -> x_next``: the plant over one controller period.
+
+    The period and the default number of RK4 sub-steps come from ``man.sampling``.
+    """
+    n = man.sampling.plant_substeps if substeps is None else substeps
+    ode = plant_ode(man, actuation_on, friction, end_stops)
+    return rk4_step(ode, man.sampling.period_s, n, "plant_step")
+
+
+def initial_state(q, p) -> list[float]:
+    """A state at rest: joint angles ``q`` (rad), pressures ``p`` (bar), hysteresis states zero."""
+    q, p = [float(v) for v in q], [float(v) for v in p]
+    if len(q) != 2 or len(p) != 4:
+        raise ValueError(f"initial_state needs 2 joint angles and 4 pressures, got {len(q)} and {len(p)}")
+    return q + [0.0, 0.0] + p + [0.0] * 4

@@ -1,0 +1,56 @@
+"""Pressure regulators and muscle hysteresis: the pneumatic half of the plant (CasADi SX).
+
+Each muscle is fed by a proportional pressure regulator with an internal PID loop (paper,
+Section IV-B).  Seen from outside, it drives the gauge pressure toward its clipped set point with a
+time constant and a flow (slew) limit, while the muscle's own volume change compresses or expands
+the air, which the regulator has to reject:
+
+    dp/dt = S tanh(db(p_set - p) / (tau_v S)) - n (p + p_atm) (dV/dt) / V,
+
+with ``p_set = clip(p_ref, p_min, p_max)``, ``S`` the slew limit, ``n`` the polytropic index and
+``db(e) = e - d tanh(e/d)`` a smooth dead band of width ``d`` (valve non-linearity).  This couples
+the pressures to the joint velocities: the plant is not a cascade of pneumatics then mechanics.
+
+Hysteresis of the PPAM force (friction between the pleats) is a Dahl model per muscle:
+``dz/dt = (deps/dt - |deps/dt| z) / eps_h`` keeps ``z`` in ``[-1, 1]`` and the force is scaled by
+``1 - h z``: a few percent less while the muscle shortens (``z -> 1``) than while it lengthens.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from pbsm.params import MuscleGroup, Pneumatics
+
+__all__ = ["set_point", "regulator_rate", "hysteresis_rate", "hysteresis_factor"]
+
+
+def set_point(pn: Pneumatics, p_ref):
+    """The regulator's set point: ``p_ref`` clipped to the valve range (bar)."""
+    return ca.fmin(ca.fmax(p_ref, pn.min_pressure_bar), pn.max_pressure_bar)
+
+
+def _deadband(pn: Pneumatics, err):
+    d = pn.deadband_bar
+    return err - d * ca.tanh(err / d) if d > 0 else err
+
+
+def regulator_rate(pn: Pneumatics, p, p_ref, volume, volume_rate):
+    """``dp/dt`` (bar/s) of one muscle's gauge pressure ``p`` with set point ``p_ref`` (bar).
+
+    ``volume`` (m^3) and ``volume_rate`` (m^3/s) are the muscle's enclosed volume and its rate.
+    """
+    err = _deadband(pn, set_point(pn, p_ref) - p)
+    slew = pn.slew_limit_bar_s
+    valve = slew * ca.tanh(err / (pn.time_constant_s * slew))
+    return valve - pn.polytropic_index * (p + pn.atmospheric_pressure_bar) * volume_rate / volume
+
+
+def hysteresis_rate(mg: MuscleGroup, z, eps_rate):
+    """``dz/dt`` of the Dahl hysteresis state for contraction rate ``eps_rate`` (1/s)."""
+    return (eps_rate - ca.fabs(eps_rate) * z) / mg.hysteresis_contraction
+
+
+def hysteresis_factor(mg: MuscleGroup, z):
+    """Factor ``1 - h z`` on the ideal muscle force."""
+    return 1.0 - mg.hysteresis_fraction * z
