@@ -72,15 +72,18 @@ class Link:
 
 @dataclass(frozen=True)
 class Joint:
-    """Friction and mechanical end stops of one revolute joint."""
+    """Friction and mechanical end stops of one revolute joint.
+
+    A stop pushes back with ``k d^1.5 (1 + alpha dd/dt)`` at penetration ``d`` (Hunt-Crossley).
+    """
 
     viscous_friction_N_m_s_rad: float = _q("N m s/rad", 0.0, 100.0)
     coulomb_friction_N_m: float = _q("N m", 0.0, 100.0)
     coulomb_smoothing_rad_s: float = _q("rad/s", 0.0, 10.0, lo_open=True)
     min_deg: float = _q("deg", -180.0, 180.0)
     max_deg: float = _q("deg", -180.0, 180.0)
-    stop_stiffness_N_m_rad: float = _q("N m/rad", 0.0, 1e5)
-    stop_damping_N_m_s_rad: float = _q("N m s/rad", 0.0, 1e4)
+    stop_stiffness_N_m_rad1_5: float = _q("N m/rad^1.5", 0.0, 1e6)
+    stop_damping_s_rad: float = _q("s/rad", 0.0, 100.0)
 
 
 @dataclass(frozen=True)

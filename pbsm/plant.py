@@ -6,8 +6,9 @@ states ``z`` (4).  Inputs: pressure set points ``p_ref`` (4, bar) and an externa
 
     tau = sum_i p_i m_i(q) (1 - h z_i) + tau_friction + tau_stops + J^T f_tip,
 
-and ``M ddq + c + g = tau`` (see :mod:`pbsm.arm`).  End stops are stiff spring-dampers beyond the
-joint limits; friction is viscous plus a smoothed Coulomb term.
+and ``M ddq + c + g = tau`` (see :mod:`pbsm.arm`).  End stops are rubber bumpers beyond the joint
+limits (Hunt-Crossley contact, whose force grows smoothly from zero); friction is viscous plus a
+smoothed Coulomb term.
 """
 
 from __future__ import annotations
@@ -16,11 +17,12 @@ import functools
 import math
 
 import casadi as ca
+import numpy as np
 
 from pbsm import actuation, arm, pneumatics
 from pbsm.params import Joint, Manipulator
 
-__all__ = ["N_STATES", "Q", "DQ", "P", "Z", "plant_ode", "rk4_step", "plant_step", "initial_state"]
+__all__ = ["N_STATES", "Q", "DQ", "P", "Z", "plant_ode", "rk4_step", "plant_step", "initial_state", "rollout"]
 
 N_STATES = 12
 Q, DQ, P, Z = slice(0, 2), slice(2, 4), slice(4, 8), slice(8, 12)
@@ -29,12 +31,11 @@ Q, DQ, P, Z = slice(0, 2), slice(2, 4), slice(4, 8), slice(8, 12)
 def _joint_torque_passive(joint: Joint, q, dq, friction: bool, end_stops: bool):
     tau = ca.SX(0.0)
     if end_stops:
+        # Hunt-Crossley contact of a rubber stop: k d^1.5 (1 + alpha dd/dt), no jump at contact
         lo, hi = math.radians(joint.min_deg), math.radians(joint.max_deg)
-        over, under = ca.fmax(q - hi, 0.0), ca.fmax(lo - q, 0.0)
-        tau -= joint.stop_stiffness_N_m_rad * (over - under)
-        if friction:
-            touching = ca.if_else(over + under > 0, 1.0, 0.0)
-            tau -= joint.stop_damping_N_m_s_rad * touching * dq
+        alpha = joint.stop_damping_s_rad if friction else 0.0
+        for depth, rate, sign in ((ca.fmax(q - hi, 0.0), dq, -1.0), (ca.fmax(lo - q, 0.0), -dq, 1.0)):
+            tau += sign * joint.stop_stiffness_N_m_rad1_5 * depth**1.5 * ca.fmax(1.0 + alpha * rate, 0.0)
     if friction:
         tau -= joint.viscous_friction_N_m_s_rad * dq
         tau -= joint.coulomb_friction_N_m * ca.tanh(dq / joint.coulomb_smoothing_rad_s)
@@ -115,3 +116,16 @@ def initial_state(q, p) -> list[float]:
     if len(q) != 2 or len(p) != 4:
         raise ValueError(f"initial_state needs 2 joint angles and 4 pressures, got {len(q)} and {len(p)}")
     return q + [0.0, 0.0] + p + [0.0] * 4
+
+
+def rollout(step: ca.Function, x0, inputs) -> np.ndarray:
+    """Iterate ``step`` from ``x0`` with one column of each input per step (``mapaccum``).
+
+    Returns the states ``(N + 1, n_x)``, ``x0`` first.
+    """
+    cols = [np.atleast_2d(np.asarray(u, dtype=float)) for u in inputs]
+    n = cols[0].shape[1]
+    if any(c.shape[1] != n for c in cols):
+        raise ValueError(f"inputs have {[c.shape[1] for c in cols]} columns; every input needs one per step")
+    xs = np.asarray(step.mapaccum(n)(np.asarray(x0, dtype=float), *cols))
+    return np.column_stack([np.asarray(x0, dtype=float), xs]).T

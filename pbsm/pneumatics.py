@@ -22,7 +22,7 @@ import casadi as ca
 
 from pbsm.params import MuscleGroup, Pneumatics
 
-__all__ = ["set_point", "regulator_rate", "hysteresis_rate", "hysteresis_factor"]
+__all__ = ["set_point", "regulator_rate", "regulator_ode", "hysteresis_rate", "hysteresis_factor"]
 
 
 def set_point(pn: Pneumatics, p_ref):
@@ -44,6 +44,13 @@ def regulator_rate(pn: Pneumatics, p, p_ref, volume, volume_rate):
     slew = pn.slew_limit_bar_s
     valve = slew * ca.tanh(err / (pn.time_constant_s * slew))
     return valve - pn.polytropic_index * (p + pn.atmospheric_pressure_bar) * volume_rate / volume
+
+
+def regulator_ode(pn: Pneumatics, volume_m3: float) -> ca.Function:
+    """``regulator_ode(p, p_ref) -> dp``: one regulator filling a muscle held at a fixed volume."""
+    p, p_ref = ca.SX.sym("p"), ca.SX.sym("p_ref")
+    dp = regulator_rate(pn, p, p_ref, volume_m3, 0.0)
+    return ca.Function("regulator_ode", [p, p_ref], [dp], ["p", "p_ref"], ["dp"])
 
 
 def hysteresis_rate(mg: MuscleGroup, z, eps_rate):

@@ -1,0 +1,92 @@
+"""The plant: regulator dynamics, volume coupling, hysteresis, static balance, step convergence."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pbsm import actuation, arm, plant, pneumatics
+
+
+def _settling_time(t, y, final, band):
+    outside = np.nonzero(np.abs(y - final) > band)[0]
+    return t[outside[-1] + 1] if outside.size else t[0]
+
+
+def test_large_pressure_step_settles_in_about_100_ms(man):
+    """A 0.5 -> 2.5 bar set-point step into a muscle of fixed volume (paper, IV-A: about 100 ms)."""
+    pn = man.pneumatics
+    step = plant.rk4_step(pneumatics.regulator_ode(pn, 1e-3), 1e-4, 1, "reg_step")
+    ps = plant.rollout(step, 0.5, [2.5 * np.ones(3000)])[1:, 0]
+    t = 1e-4 * np.arange(1, 3001)
+    ts = _settling_time(t, ps, 2.5, 0.02 * 2.0)
+    assert 0.07 < ts < 0.14
+    assert np.max(np.diff(ps)) / 1e-4 <= pn.slew_limit_bar_s * (1 + 1e-9)
+
+
+def test_set_point_clipped_to_the_valve_range(man):
+    pn = man.pneumatics
+    assert float(pneumatics.set_point(pn, 5.0)) == pn.max_pressure_bar
+    assert float(pneumatics.set_point(pn, -1.0)) == pn.min_pressure_bar
+
+
+def test_expanding_muscle_loses_pressure(man):
+    pn = man.pneumatics
+    rate = float(pneumatics.regulator_rate(pn, 1.5, 1.5, 4e-4, 1e-4))
+    assert rate == pytest.approx(-pn.polytropic_index * (1.5 + pn.atmospheric_pressure_bar) * 0.25)
+
+
+def test_hysteresis_state_saturates_with_the_direction_of_motion(man):
+    mg = man.muscles_joint1
+    z, rate = ca.SX.sym("z"), ca.SX.sym("r")
+    ode = ca.Function("hz", [z, rate], [pneumatics.hysteresis_rate(mg, z, rate)])
+    step = plant.rk4_step(ode, 1e-3, 1, "hz_step")
+    up = np.array(step.mapaccum(2000)(0.0, 0.1 * np.ones((1, 2000)))).ravel()
+    down = np.array(step.mapaccum(2000)(up[-1], -0.1 * np.ones((1, 2000)))).ravel()
+    assert up[-1] == pytest.approx(1.0, abs=1e-6) and down[-1] == pytest.approx(-1.0, abs=1e-6)
+    assert np.all(np.abs(np.concatenate([up, down])) <= 1.0 + 1e-12)
+    assert float(pneumatics.hysteresis_factor(mg, 1.0)) == pytest.approx(1 - mg.hysteresis_fraction)
+
+
+def _balanced_state(man, ctl, q_deg):
+    q = np.radians(q_deg)
+    dp = actuation.delta_p_from_torque(man, ctl.delta_p, q, arm.gravity(man.arm)(q))
+    pm = ctl.delta_p.mean_pressure_bar
+    p = np.array([pm + dp[0], pm - dp[0], pm + dp[1], pm - dp[1]])
+    return np.array(plant.initial_state(q, p)), p
+
+
+def test_gravity_compensating_pressures_hold_the_arm(man, ctl):
+    x0, p = _balanced_state(man, ctl, [50.0, -80.0])
+    xs = np.array(plant.plant_step(man).mapaccum(2000)(x0, np.tile(p[:, None], (1, 2000)), np.zeros((2, 2000))))
+    assert np.max(np.abs(xs[0:2] - x0[0:2, None])) < 1e-9
+
+
+def test_tip_force_acts_through_the_jacobian_transpose(man, ctl):
+    x0, p = _balanced_state(man, ctl, [50.0, -80.0])
+    xdot = np.array(plant.plant_ode(man)(x0, p, [0.0, -10.0])).ravel()
+    tau = np.array(arm.jacobian(man.arm)(x0[:2])).T @ [0.0, -10.0]
+    ddq = np.linalg.solve(np.array(arm.mass_matrix(man.arm)(x0[:2])), tau)
+    assert np.allclose(xdot[2:4], ddq, atol=1e-9)
+
+
+def test_substeps_converge(man, ctl):
+    """The tip under brisk pressure commands: ``plant_substeps`` within 0.1 mm of a 4x finer step."""
+    x0, p = _balanced_state(man, ctl, [50.0, -80.0])
+    n = 3000
+    t = man.sampling.period_s * np.arange(n)
+    wave = 0.6 * np.sign(np.sin(2 * np.pi * 1.5 * t))
+    pref = np.vstack([p[0] + wave, p[1] - wave, p[2] - wave, p[3] + wave])
+    fk = arm.forward_kinematics(man.arm).map(n)
+    sub = man.sampling.plant_substeps
+    tips = []
+    for k in (sub, 4 * sub):
+        xs = np.array(plant.plant_step(man, substeps=k).mapaccum(n)(x0, pref, np.zeros((2, n))))
+        tips.append(np.array(fk(xs[0:2])))
+    swing = np.ptp(tips[1], axis=1).max()
+    assert swing > 0.02  # the arm really moves
+    assert np.max(np.hypot(*(tips[0] - tips[1]))) < 1e-4
+
+
+def test_initial_state_checks_its_sizes():
+    with pytest.raises(ValueError, match="2 joint angles and 4 pressures"):
+        plant.initial_state([0.0], [1.0] * 4)
