@@ -96,3 +96,35 @@ MODEL_FIGURES = {
     "fig03_configuration": lambda man, exp: fig03_configuration(man, exp),
     "fig04_torque_functions": lambda man, exp: fig04_torque_functions(man),
 }
+
+
+def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 61):
+    """Eq. (16) with ``tau = g(q)``: the Delta-p that holds the arm still, over the joint ranges."""
+    j1, j2 = man.arm.joint1, man.arm.joint2
+    q1 = np.radians(np.linspace(j1.min_deg, j1.max_deg, n))
+    q2 = np.radians(np.linspace(j2.min_deg, j2.max_deg, n))
+    g1, g2 = np.meshgrid(q1, q2)
+    qs = np.vstack([g1.ravel(), g2.ravel()])
+    grav = np.asarray(arm.gravity(man.arm).map(qs.shape[1])(qs))
+    conv = actuation.torque_to_delta_p(man, dp_params).map(qs.shape[1])
+    dp = np.asarray(conv(qs, grav, dp_params.mean_pressure_bar))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    c = exp.circle
+    th = np.linspace(0, 2 * math.pi, 200)
+    circle_q = arm.inverse_kinematics(
+        man.arm,
+        np.column_stack([c.centre_x_m + c.diameter_m / 2 * np.cos(th), c.centre_y_m + c.diameter_m / 2 * np.sin(th)]),
+    )
+    for j, ax in enumerate(axes):
+        im = ax.pcolormesh(
+            np.degrees(g1), np.degrees(g2), dp[j].reshape(g1.shape), cmap="RdBu_r", shading="auto", vmin=-1.2, vmax=1.2
+        )
+        ax.plot(np.degrees(circle_q[:, 0]), np.degrees(circle_q[:, 1]), "k--", lw=1, label="circle")
+        ax.plot([exp.step.q1_low_deg, exp.step.q1_high_deg], [exp.step.q2_deg] * 2, "ko", label="step poses")
+        ax.set_xlabel("q1 (deg)")
+        ax.set_title(f"gravity-compensation dp_{j + 1} (bar)")
+        fig.colorbar(im, ax=ax)
+    axes[0].set_ylabel("q2 (deg)")
+    axes[0].legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    return fig

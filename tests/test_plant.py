@@ -4,12 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pbsm import actuation, arm, plant, pneumatics
-
-
-def _settling_time(t, y, final, band):
-    outside = np.nonzero(np.abs(y - final) > band)[0]
-    return t[outside[-1] + 1] if outside.size else t[0]
+from pbsm import actuation, arm, metrics, plant, pneumatics
 
 
 def test_large_pressure_step_settles_in_about_100_ms(man):
@@ -18,7 +13,7 @@ def test_large_pressure_step_settles_in_about_100_ms(man):
     step = plant.rk4_step(pneumatics.regulator_ode(pn, 1e-3), 1e-4, 1, "reg_step")
     ps = plant.rollout(step, 0.5, [2.5 * np.ones(3000)])[1:, 0]
     t = 1e-4 * np.arange(1, 3001)
-    ts = _settling_time(t, ps, 2.5, 0.02 * 2.0)
+    ts = metrics.settling_time(t, ps, 2.5, 0.02 * 2.0)
     assert 0.07 < ts < 0.14
     assert np.max(np.diff(ps)) / 1e-4 <= pn.slew_limit_bar_s * (1 + 1e-9)
 
