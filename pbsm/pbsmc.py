@@ -125,17 +125,34 @@ class PBSMC:
         self._fn = pbsmc_step(dim)
         self.dim = dim
         self.gains = np.array([kp, ki, kd, lam, limit, T], dtype=float)
-        self.reset()
+        # CasADi's buffer interface evaluates the function on these arrays in place (no conversions)
+        self._sigma, self._a1, self._a2 = np.zeros(dim), np.zeros(dim), np.zeros(dim)
+        self._f, self._a = np.zeros(dim), np.zeros(dim)
+        self._buf, self._eval = self._fn.buffer()
+        for i, arr in enumerate((self._sigma, self._a1, self._a2, self.gains)):
+            self._buf.set_arg(i, memoryview(arr))
+        self._buf.set_res(0, memoryview(self._f))
+        self._buf.set_res(1, memoryview(self._a))
 
     def reset(self) -> None:
         """Put the proxy back on the robot: ``a(k-1) = a(k-2) = 0``."""
-        self.a1 = np.zeros(self.dim)
-        self.a2 = np.zeros(self.dim)
+        self._a1[:] = 0.0
+        self._a2[:] = 0.0
+
+    @property
+    def a1(self) -> np.ndarray:
+        """``a(k-1)`` (a copy)."""
+        return self._a1.copy()
+
+    @property
+    def a2(self) -> np.ndarray:
+        """``a(k-2)`` (a copy)."""
+        return self._a2.copy()
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """``(a(k-1), a(k-2))``."""
-        return self.a1.copy(), self.a2.copy()
+        return self.a1, self.a2
 
     def step(self, sigma) -> np.ndarray:
         """Advance one sample with ``sigma(k)`` (eq. 10) and return ``f(k)`` (eq. 12)."""
@@ -144,7 +161,8 @@ class PBSMC:
             raise ValueError(f"sigma has {s.size} entries; this law has dim = {self.dim}")
         if not np.all(np.isfinite(s)):
             raise ValueError(f"sigma = {s.tolist()} is not allowed; it must be finite")
-        f, a = self._fn(s, self.a1, self.a2, self.gains)
-        self.a2 = self.a1
-        self.a1 = np.asarray(a, dtype=float).reshape(-1)
-        return np.asarray(f, dtype=float).reshape(-1)
+        self._sigma[:] = s
+        self._eval()
+        self._a2[:] = self._a1
+        self._a1[:] = self._a
+        return self._f.copy()
