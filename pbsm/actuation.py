@@ -30,6 +30,7 @@ __all__ = [
     "torque_functions",
     "muscle_volumes",
     "joint_torque",
+    "delta_p_from_m",
     "torque_to_delta_p",
     "delta_p_from_torque",
 ]
@@ -128,25 +129,31 @@ def joint_torque(man: Manipulator) -> ca.Function:
     return ca.Function("joint_torque", [q, p], [tau], ["q", "p"], ["tau"])
 
 
-@functools.lru_cache(maxsize=8)
-def torque_to_delta_p(man: Manipulator, dp: DeltaP) -> ca.Function:
-    """``torque_to_delta_p(q, tau, p_m) -> dp``: eq. (16), the Delta-p that gives joint torque ``tau``.
+def delta_p_from_m(m, tau, p_m, min_gain: float):
+    """Eq. (16) on expressions: ``dp_j = (tau_j - p_m (m_a + m_b)) / (m_a - m_b)`` for both joints.
 
-    ``dp_i = (tau_i - p_m (m_a + m_b)) / (m_a - m_b)``.  Where ``|m_a - m_b|`` falls below
-    ``dp.min_torque_gain_N_m_bar`` (never inside a sound geometry's joint range) the division uses
-    that bound with the sign of ``m_a - m_b`` instead, so the result stays finite;
-    :func:`delta_p_from_torque` raises there instead.
+    ``m`` holds the four torque functions at the current pose.  Where ``|m_a - m_b|`` falls below
+    ``min_gain`` (never inside a sound geometry's joint range) the division uses that bound with
+    the sign of ``m_a - m_b``, so the result stays finite.
     """
-    q, tau, p_m = ca.SX.sym("q", 2), ca.SX.sym("tau", 2), ca.SX.sym("p_m")
-    m = torque_functions(man)(q)
     out = []
     for j in range(2):
         ma, mb = m[2 * j], m[2 * j + 1]
         diff = ma - mb
-        lim = dp.min_torque_gain_N_m_bar
-        guarded = ca.if_else(ca.fabs(diff) < lim, ca.if_else(diff < 0, -lim, lim), diff)
+        guarded = ca.if_else(ca.fabs(diff) < min_gain, ca.if_else(diff < 0, -min_gain, min_gain), diff)
         out.append((tau[j] - p_m * (ma + mb)) / guarded)
-    return ca.Function("torque_to_delta_p", [q, tau, p_m], [ca.vertcat(*out)], ["q", "tau", "p_m"], ["dp"])
+    return ca.vertcat(*out)
+
+
+@functools.lru_cache(maxsize=8)
+def torque_to_delta_p(man: Manipulator, dp: DeltaP) -> ca.Function:
+    """``torque_to_delta_p(q, tau, p_m) -> dp``: eq. (16) with the plant's torque functions.
+
+    See :func:`delta_p_from_m` for the guard; :func:`delta_p_from_torque` raises there instead.
+    """
+    q, tau, p_m = ca.SX.sym("q", 2), ca.SX.sym("tau", 2), ca.SX.sym("p_m")
+    out = delta_p_from_m(torque_functions(man)(q), tau, p_m, dp.min_torque_gain_N_m_bar)
+    return ca.Function("torque_to_delta_p", [q, tau, p_m], [out], ["q", "tau", "p_m"], ["dp"])
 
 
 def delta_p_from_torque(man: Manipulator, dp: DeltaP, q, tau, p_m: float | None = None) -> np.ndarray:

@@ -26,6 +26,7 @@ __all__ = [
     "mass_matrix",
     "coriolis",
     "gravity",
+    "gravity_terms",
     "forward_dynamics",
     "inverse_kinematics",
     "elbow_position",
@@ -42,6 +43,17 @@ def _points(arm: Arm, q: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     return elbow, elbow + l2 * u2, c1 * u1, elbow + c2 * u2
 
 
+def _potential_terms(arm: Arm, q: ca.SX) -> ca.SX:
+    """The potential energy split into its three first-moment terms (J).
+
+    Link 1's own, link 2's mass seen at the elbow, and link 2's first moment about the elbow; they
+    sum to the potential energy.  A model error in a mass or a centre of mass scales one of them.
+    """
+    elbow, _, p1, p2 = _points(arm, q)
+    g, m1, m2 = arm.gravity_m_s2, arm.link1.mass_kg, arm.link2.mass_kg
+    return ca.vertcat(g * m1 * p1[1], g * m2 * elbow[1], g * m2 * (p2[1] - elbow[1]))
+
+
 @functools.lru_cache(maxsize=8)
 def energies(arm: Arm) -> ca.Function:
     """``arm_energy(q, dq) -> (T, V)``: kinetic and potential energy (J), ``V = 0`` at ``y = 0``."""
@@ -55,7 +67,7 @@ def energies(arm: Arm) -> ca.Function:
         + arm.link2.mass_kg * ca.dot(v2, v2)
         + arm.link2.inertia_kg_m2 * w2**2
     )
-    pot = arm.gravity_m_s2 * (arm.link1.mass_kg * p1[1] + arm.link2.mass_kg * p2[1])
+    pot = ca.sum1(_potential_terms(arm, q))
     return ca.Function("arm_energy", [q, dq], [kin, pot], ["q", "dq"], ["T", "V"])
 
 
@@ -106,6 +118,17 @@ def gravity(arm: Arm) -> ca.Function:
     _, pot = energies(arm)(q, dq)
     g = ca.gradient(pot, q)
     return ca.Function("arm_gravity", [q], [g], ["q"], ["g"])
+
+
+@functools.lru_cache(maxsize=8)
+def gravity_terms(arm: Arm) -> ca.Function:
+    """``arm_gravity_terms(q) -> G``: 2x3, the gradients of the three first-moment potential terms.
+
+    ``G @ [1, 1, 1] = g(q)``; a controller whose masses or centres of mass are off by relative
+    errors ``e`` computes ``G @ (1 + e)``.
+    """
+    q = ca.SX.sym("q", 2)
+    return ca.Function("arm_gravity_terms", [q], [ca.jacobian(_potential_terms(arm, q), q).T], ["q"], ["G"])
 
 
 @functools.lru_cache(maxsize=8)

@@ -1,19 +1,60 @@
-"""The ``pbsm`` command: regenerate the C code and reproduce the paper's figures headless."""
+"""The ``pbsm`` command: regenerate the C code and run the paper's experiments headless."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from pathlib import Path
 
 __all__ = ["main"]
 
+_CONTROLLERS = ("method1", "method2", "pid-cartesian", "pid-joint")
+_EXPERIMENTS = ("circle", "step", "switch", "push")
+_REPRODUCE_MANIFEST = ".pbsm-reproduce"
+
+
+class UsageError(ValueError):
+    """A bad argument: reported on one line with exit status 2."""
+
 
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line on stderr and exit status 2."""
 
-    def error(self, message: str):  # noqa: D401
+    def error(self, message: str):
         self.exit(2, f"pbsm: error: {message}\n")
+
+
+def _positive_float(name: str, allow_zero: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
+        ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+        if not ok:
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} is not allowed; it must be a finite number {'>= 0' if allow_zero else '> 0'}"
+            )
+        return value
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed {text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed {text!r} is not allowed; it must be >= 0")
+    return value
+
+
+def _refuse_overwrite(path: Path, force: bool) -> None:
+    if path.exists() and not force:
+        raise UsageError(f"{path} exists; use --force to overwrite it")
 
 
 def _codegen(args) -> int:
@@ -24,6 +65,30 @@ def _codegen(args) -> int:
     return 0
 
 
+def _metrics_table(rec: dict) -> str:
+    head = f"{rec['experiment']} / {rec['controller']} (seed {rec['seed']}, model error {rec['model_error']:g})"
+    lines = [head]
+    for key, value in rec["metrics"].items():
+        shown = "never" if value is None else f"{value:.4g}"
+        lines.append(f"  {key:36s} {shown:>10s}")
+    return "\n".join(lines)
+
+
+def _run(args) -> int:
+    from pbsm import experiments
+
+    if args.json is not None:
+        _refuse_overwrite(args.json, args.force)
+    res = experiments.run(
+        args.experiment, args.controller, period_s=args.period, seed=args.seed, model_error=args.model_error
+    )
+    rec = experiments.report(res)
+    print(_metrics_table(rec))
+    if args.json is not None:
+        args.json.write_text(json.dumps(rec, indent=2) + "\n")
+    return 0
+
+
 def _reproduce(args) -> int:
     import matplotlib
 
@@ -31,17 +96,54 @@ def _reproduce(args) -> int:
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from pbsm import params, plots
+    from pbsm import experiments, params, plots
 
-    man, exp = params.load_manipulator(), params.load_experiments()
     out = Path(args.out)
+    manifest = out / _REPRODUCE_MANIFEST
+    if out.is_dir() and any(out.iterdir()) and not manifest.exists() and not args.force:
+        raise UsageError(f"{out} holds files pbsm reproduce did not write; use --force to write there anyway")
+    man, ctl, exp = params.load_manipulator(), params.load_controllers(), params.load_experiments()
     out.mkdir(parents=True, exist_ok=True)
-    for name, make in tqdm(plots.MODEL_FIGURES.items(), desc="figures", unit="fig"):
-        fig = make(man, exp)
-        fig.savefig(out / f"{name}.png", dpi=120)
+    written = []
+
+    def save(name, fig):
+        fig.savefig(out / f"{name}.png", dpi=110)
         plt.close(fig)
-    print(f"wrote {len(plots.MODEL_FIGURES)} figures to {out}")
+        written.append(f"{name}.png")
+
+    for name, make in plots.MODEL_FIGURES.items():
+        save(name, make(man, exp))
+    results = experiments.run_all(man, ctl, exp, progress=lambda it: tqdm(it, desc="experiments", unit="run"))
+    for name, fig in plots.paper_figures(results, exp).items():
+        save(name, fig)
+    records = [experiments.report(res, exp) for res in results.values()]
+    (out / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
+    (out / "summary.md").write_text(_summary(records))
+    written += ["metrics.json", "summary.md"]
+    manifest.write_text("\n".join(sorted(written)) + "\n")
+    print(f"wrote {len(written)} files to {out}")
     return 0
+
+
+def _summary(records: list[dict]) -> str:
+    lines = ["# pbsm reproduce: metrics of every experiment and controller", ""]
+    by_exp: dict = {}
+    for rec in records:
+        label = rec["experiment"] + (f" ({rec['period_s']:g} s)" if "period_s" in rec else "")
+        by_exp.setdefault(label, []).append(rec)
+    for label, recs in by_exp.items():
+        keys = list(recs[0]["metrics"])
+        lines += [
+            f"## {label}",
+            "",
+            "| metric | " + " | ".join(r["controller"] for r in recs) + " |",
+            "| --- |" + " ---: |" * len(recs),
+        ]
+        for k in keys:
+            vals = ["never" if r["metrics"][k] is None else f"{r['metrics'][k]:.4g}" for r in recs]
+            lines.append(f"| {k} | " + " | ".join(vals) + " |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def _parser() -> _Parser:
@@ -51,8 +153,23 @@ def _parser() -> _Parser:
     p.add_argument("--out", type=Path, default=None, help="output folder (default models/generated)")
     p.add_argument("--force", action="store_true", help="write into a folder that holds other files")
     p.set_defaults(func=_codegen)
-    p = sub.add_parser("reproduce", help="write the paper's figures")
+    p = sub.add_parser("run", help="run one experiment with one controller and print its metrics")
+    p.add_argument("experiment", choices=_EXPERIMENTS)
+    p.add_argument("--controller", required=True, choices=_CONTROLLERS)
+    p.add_argument("--period", type=_positive_float("period"), default=None, help="circle period, s (circle only)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the push positions (default 0)")
+    p.add_argument(
+        "--model-error",
+        type=_positive_float("model error", allow_zero=True),
+        default=1.0,
+        help="scale of the controller's model error: 0 perfect, 1 the documented default",
+    )
+    p.add_argument("--json", type=Path, default=None, help="also write the metrics to this JSON file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    p.set_defaults(func=_run)
+    p = sub.add_parser("reproduce", help="every experiment for every controller: figures, metrics.json, summary.md")
     p.add_argument("--out", default="results", help="output folder (default results)")
+    p.add_argument("--force", action="store_true", help="write into a folder that holds other files")
     p.set_defaults(func=_reproduce)
     return parser
 

@@ -38,9 +38,14 @@ __all__ = [
     "Method1Gains",
     "Method2Gains",
     "DeltaP",
+    "Estimation",
+    "PIDBaseline",
+    "ModelError",
     "Controllers",
     "Circle",
     "Step",
+    "Switch",
+    "Push",
     "Experiments",
     "load_manipulator",
     "load_controllers",
@@ -204,12 +209,58 @@ class DeltaP:
 
 
 @dataclass(frozen=True)
+class Estimation:
+    """How the controllers estimate joint velocities from the encoder angles."""
+
+    velocity_filter_hz: float = _q("Hz", 0.0, 1e4, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PIDBaseline:
+    """The PID + gravity compensation baselines (Fig. 8)."""
+
+    low_gain_scale: float = _q("1", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ModelError:
+    """The default mismatch (``--model-error 1``) between the controller's model and the plant.
+
+    The controller's torque functions are ``(1 + s_i) m_i(q_j + d_j)`` (scale and shape errors) and
+    its gravity torque weighs the three first-moment terms of the potential energy (link 1, link 2's
+    mass at the elbow, link 2's own moment) by ``1 + e_k``.  ``--model-error X`` multiplies every
+    error by ``X``; 0 gives the controller the plant's exact model.
+    """
+
+    torque_scale_muscle1: float = _q("1", -0.9, 10.0)
+    torque_scale_muscle2: float = _q("1", -0.9, 10.0)
+    torque_scale_muscle3: float = _q("1", -0.9, 10.0)
+    torque_scale_muscle4: float = _q("1", -0.9, 10.0)
+    torque_shift_joint1_deg: float = _q("deg", -45.0, 45.0)
+    torque_shift_joint2_deg: float = _q("deg", -45.0, 45.0)
+    gravity_link1: float = _q("1", -0.9, 10.0)
+    gravity_link2_elbow: float = _q("1", -0.9, 10.0)
+    gravity_link2_moment: float = _q("1", -0.9, 10.0)
+
+    def vector(self, scale: float = 1.0) -> list[float]:
+        """``[s_1..s_4, d_1, d_2 (rad), e_1..e_3]`` times ``scale`` (the ``--model-error`` value)."""
+        if not math.isfinite(scale):
+            raise ValueError(f"model error {scale!r} is not allowed; it must be a finite number")
+        raw = [getattr(self, f.name) for f in dataclasses.fields(self)]
+        raw[4], raw[5] = math.radians(raw[4]), math.radians(raw[5])
+        return [scale * v for v in raw]
+
+
+@dataclass(frozen=True)
 class Controllers:
     """Controller settings (``models/controllers.toml``)."""
 
     method1: Method1Gains
     method2: Method2Gains
     delta_p: DeltaP
+    estimation: Estimation
+    pid: PIDBaseline
+    model_error: ModelError
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
 
 
@@ -223,6 +274,7 @@ class Circle:
     centre_y_m: float = _q("m", -1.0, 1.0)
     period_slow_s: float = _q("s", 0.0, 1e3, lo_open=True)
     period_fast_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    n_periods: int = _q("1", 2, 100)
 
 
 @dataclass(frozen=True)
@@ -232,6 +284,37 @@ class Step:
     q1_low_deg: float = _q("deg", -180.0, 180.0)
     q1_high_deg: float = _q("deg", -180.0, 180.0)
     q2_deg: float = _q("deg", -180.0, 180.0)
+    first_switch_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    hold_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    n_switches: int = _q("1", 1, 100)
+
+
+@dataclass(frozen=True)
+class Switch:
+    """The discontinuous change of circular trajectory (paper, IV-D, Figs. 9, 15)."""
+
+    period_first_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    period_second_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    switch_time_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    after_s: float = _q("s", 0.0, 1e3, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Push:
+    """A fixed target; a hand drags the tip away and lets go, several times (Figs. 10, 16)."""
+
+    target_x_m: float = _q("m", -1.0, 1.0)
+    target_y_m: float = _q("m", -1.0, 1.0)
+    n_pushes: int = _q("1", 1, 100)
+    first_push_s: float = _q("s", 0.0, 1e3)
+    distance_min_m: float = _q("m", 0.0, 1.0, lo_open=True)
+    distance_max_m: float = _q("m", 0.0, 1.0, lo_open=True)
+    drag_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    hold_s: float = _q("s", 0.0, 100.0)
+    release_s: float = _q("s", 0.0, 10.0, lo_open=True)
+    rest_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    hand_stiffness_N_m: float = _q("N/m", 0.0, 1e5, lo_open=True)
+    hand_damping_N_s_m: float = _q("N s/m", 0.0, 1e4)
 
 
 @dataclass(frozen=True)
@@ -240,6 +323,8 @@ class Experiments:
 
     circle: Circle
     step: Step
+    switch: Switch
+    push: Push
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
 
 
@@ -360,7 +445,9 @@ def load_controllers(path: Path | str | None = None) -> Controllers:
 
 def load_experiments(path: Path | str | None = None) -> Experiments:
     """Read and validate the experiment definitions (default ``models/experiments.toml``)."""
-    exp, _ = _load(Experiments, path, "experiments.toml")
+    exp, file = _load(Experiments, path, "experiments.toml")
+    if exp.push.distance_min_m > exp.push.distance_max_m:
+        _fail(file, "push.distance_min_m", f"value {exp.push.distance_min_m!r} must not exceed distance_max_m")
     return exp
 
 

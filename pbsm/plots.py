@@ -10,7 +10,21 @@ import numpy as np
 from pbsm import actuation, arm, ppam
 from pbsm.params import Experiments, Manipulator
 
-__all__ = ["draw_arm", "fig03_configuration", "fig04_torque_functions", "ppam_functions", "MODEL_FIGURES"]
+__all__ = [
+    "draw_arm",
+    "fig03_configuration",
+    "fig04_torque_functions",
+    "ppam_functions",
+    "gravity_delta_p_map",
+    "MODEL_FIGURES",
+    "fig_joint_tracking",
+    "fig_tip_errors",
+    "fig_step",
+    "fig_switch",
+    "fig_push",
+    "push_animation",
+    "paper_figures",
+]
 
 
 def draw_arm(ax, man: Manipulator, q, color="C0", label=None, alpha=1.0):
@@ -128,3 +142,159 @@ def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 
     axes[0].legend(loc="lower left", fontsize=8)
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------- experiments
+def _events(ax, res):
+    for ev in res.events:
+        ax.axvline(ev, color="0.75", lw=0.8, ls="--")
+
+
+def fig_joint_tracking(res, title: str):
+    """Measured and desired joint angles against time (Figs. 5, 12)."""
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for j, col in ((0, "C0"), (1, "C1")):
+        ax.plot(res.t, np.degrees(res.q_d[:, j]), color=col, ls="--", lw=1, label=f"q{j + 1} desired")
+        ax.plot(res.t, np.degrees(res.q[:, j]), color=col, label=f"q{j + 1} measured")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("joint angle (deg)")
+    ax.set_title(title)
+    ax.legend(ncol=2, fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_tip_errors(results: dict, title: str, ymax_mm: float | None = None):
+    """Tip position error ``|r_d - r|`` against time for several runs (Figs. 6, 13)."""
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for label, res in results.items():
+        ax.plot(res.t, 1e3 * res.tip_error, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("|r_d - r| (mm)")
+    if ymax_mm is not None:
+        ax.set_ylim(0, ymax_mm)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_step(results: dict, title: str):
+    """Joint angles answering the step of q1 (Figs. 7, 8, 14)."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    first = next(iter(results.values()))
+    for j, ax in enumerate(axes):
+        ax.plot(first.t, np.degrees(first.q_d[:, j]), "k--", lw=1, label="desired")
+        for label, res in results.items():
+            ax.plot(res.t, np.degrees(res.q[:, j]), label=label)
+        ax.set_ylabel(f"q{j + 1} (deg)")
+        _events(ax, first)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("t (s)")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def fig_switch(results: dict, title: str):
+    """Tip coordinates through the discontinuous change of circle (Figs. 9, 15)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [2, 1]})
+    first = next(iter(results.values()))
+    for i in range(2):
+        axes[0].plot(first.t, 100 * first.r_d[:, i], "k--", lw=1, label="desired" if i == 0 else None)
+    for label, res in results.items():
+        for i, name in enumerate("xy"):
+            axes[0].plot(res.t, 100 * res.r[:, i], label=f"{name}, {label}")
+        axes[1].plot(100 * res.r[:, 0], 100 * res.r[:, 1], lw=1, label=label)
+    axes[1].plot(100 * first.r_d[:, 0], 100 * first.r_d[:, 1], "k--", lw=0.8)
+    _events(axes[0], first)
+    axes[0].set_xlabel("t (s)")
+    axes[0].set_ylabel("tip position (cm)")
+    axes[0].legend(fontsize=7, ncol=2)
+    axes[1].set_aspect("equal")
+    axes[1].set_xlabel("x (cm)")
+    axes[1].set_ylabel("y (cm)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def fig_push(results: dict, title: str):
+    """Tip distance from the target while pushed and released (Figs. 10, 16)."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    first = next(iter(results.values()))
+    for label, res in results.items():
+        axes[0].plot(res.t, 100 * np.hypot(*(res.r - res.r_d).T), label=label)
+        axes[1].plot(res.t, np.hypot(*res.dr.T), label=label)
+    for ax in axes:
+        _events(ax, first)
+        held = first.hand_active
+        ax.fill_between(first.t, 0, 1, where=held, transform=ax.get_xaxis_transform(), color="0.92", lw=0)
+    axes[0].set_ylabel("distance to target (cm)")
+    axes[1].set_ylabel("tip speed (m/s)")
+    axes[1].set_xlabel("t (s)   (grey: hand holding; dashed: release)")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def push_animation(man: Manipulator, res, every: int = 40):
+    """The push test as a matplotlib animation: the arm, the target (+) and the hand (square) while it holds."""
+    from matplotlib import animation
+
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    elbow = np.asarray(arm.elbow_position(man.arm).map(res.t.size)(res.q.T)).T
+    (links,) = ax.plot([], [], "-o", lw=3, color="C0")
+    (grip,) = ax.plot([], [], "s", color="C3", ms=6)
+    ax.plot(*res.r_d[0], "k+", ms=14)
+    label = ax.text(0.02, 0.95, "", transform=ax.transAxes)
+    ax.set_xlim(-0.05, 0.65)
+    ax.set_ylim(-0.25, 0.4)
+    ax.set_aspect("equal")
+    frames = range(0, res.t.size, every)
+
+    def draw(k):
+        links.set_data([0, elbow[k, 0], res.r[k, 0]], [0, elbow[k, 1], res.r[k, 1]])
+        grip.set_data([res.r[k, 0]], [res.r[k, 1]])
+        grip.set_visible(bool(res.hand_active[k]))  # the hand holds the tip
+        label.set_text(f"t = {res.t[k]:.1f} s")
+        return links, grip, label
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, interval=every, blit=True)
+    plt.close(fig)
+    return anim
+
+
+def paper_figures(results: dict, exp: Experiments) -> dict:
+    """Figures 5-16 from a ``{(experiment, controller, period_s): Result}`` mapping (see
+    :func:`pbsm.experiments.run_all`); names follow the paper's figure numbers."""
+    slow, fast = exp.circle.period_slow_s, exp.circle.period_fast_s
+    figs = {}
+    err_max = (
+        1e3 * 1.1 * max(results[("circle", c, p)].tip_error.max() for c in ("method1", "method2") for p in (slow, fast))
+    )
+    for c, (f_joint, f_err, f_step, f_switch, f_push) in {
+        "method1": ("fig05", "fig06", "fig07", "fig09", "fig10"),
+        "method2": ("fig12", "fig13", "fig14", "fig15", "fig16"),
+    }.items():
+        figs[f"{f_joint}_{c}_circle_joints"] = fig_joint_tracking(
+            results[("circle", c, slow)], f"Fig. {f_joint[3:]}: {c}, circle of period {slow:g} s"
+        )
+        figs[f"{f_err}_{c}_circle_errors"] = fig_tip_errors(
+            {f"period {p:g} s": results[("circle", c, p)] for p in (slow, fast)},
+            f"Fig. {f_err[3:]}: {c}, tip error on the circle",
+            ymax_mm=err_max,
+        )
+        figs[f"{f_step}_{c}_step"] = fig_step({c: results[("step", c, None)]}, f"Fig. {f_step[3:]}: {c}, step of q1")
+        figs[f"{f_switch}_{c}_switch"] = fig_switch(
+            {c: results[("switch", c, None)]}, f"Fig. {f_switch[3:]}: {c}, discontinuous change of circle"
+        )
+        figs[f"{f_push}_{c}_push"] = fig_push(
+            {c: results[("push", c, None)]}, f"Fig. {f_push[3:]}: {c}, pushed and released"
+        )
+    figs["fig08_pid_step"] = fig_step(
+        {c: results[("step", c, None)] for c in ("pid-cartesian", "pid-joint")},
+        "Fig. 8: PID + gravity compensation, step of q1",
+    )
+    return figs

@@ -36,6 +36,28 @@ def test_codegen_into_a_foreign_folder_is_refused(tmp_path, capsys):
     assert (tmp_path / "keep.c").read_text().startswith("int main")
 
 
-def test_reproduce_writes_the_model_figures(tmp_path):
-    assert cli.main(["reproduce", "--out", str(tmp_path)]) == 0
-    assert {p.name for p in tmp_path.glob("*.png")} >= {"fig03_configuration.png", "fig04_torque_functions.png"}
+def test_reproduce_writes_every_figure_and_the_metrics(tmp_path):
+    import json
+
+    out = tmp_path / "results"
+    assert cli.main(["reproduce", "--out", str(out)]) == 0
+    names = {p.name for p in out.glob("*.png")}
+    expected = {"fig03_configuration.png", "fig04_torque_functions.png", "fig08_pid_step.png"}
+    expected |= {
+        f"fig{n:02d}_method1_{w}.png"
+        for n, w in ((5, "circle_joints"), (6, "circle_errors"), (7, "step"), (9, "switch"), (10, "push"))
+    }
+    expected |= {
+        f"fig{n:02d}_method2_{w}.png"
+        for n, w in ((12, "circle_joints"), (13, "circle_errors"), (14, "step"), (15, "switch"), (16, "push"))
+    }
+    assert names == expected
+    records = json.loads((out / "metrics.json").read_text())
+    assert len(records) == 20 and {r["controller"] for r in records} == {
+        "method1",
+        "method2",
+        "pid-cartesian",
+        "pid-joint",
+    }
+    assert "| rms_error_mm |" in (out / "summary.md").read_text()
+    assert cli.main(["reproduce", "--out", str(out)]) == 0  # its own folder may be rewritten

@@ -1,0 +1,163 @@
+"""The paper's experiments as data: which reference, which controller, how long, which metrics.
+
+Examples
+--------
+>>> from pbsm import experiments
+>>> res = experiments.run("step", "method2")            # doctest: +SKIP
+>>> experiments.report(res)["metrics"]["overshoot_deg"]  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pbsm import metrics, trajectories
+from pbsm.controllers import CONTROLLERS, controller_gains
+from pbsm.params import Controllers, Experiments, Manipulator, load_controllers, load_experiments, load_manipulator
+from pbsm.simulate import Result, simulate
+
+__all__ = ["EXPERIMENTS", "reference", "run", "compute_metrics", "report", "runs_of_the_paper", "run_all"]
+
+EXPERIMENTS = ("circle", "step", "switch", "push")
+
+
+def _check_choice(kind: str, value: str, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"{kind} {value!r} is not known; choose from {', '.join(allowed)}")
+
+
+def reference(
+    experiment: str, man: Manipulator, exp: Experiments, period_s: float | None = None, seed: int = 0
+) -> trajectories.Reference:
+    """The sampled reference of an experiment; ``period_s`` only for ``circle``; ``seed`` for ``push``."""
+    _check_choice("experiment", experiment, EXPERIMENTS)
+    if period_s is not None and experiment != "circle":
+        raise ValueError(f"a period ({period_s!r} s) applies to the circle experiment only, not to {experiment!r}")
+    T = man.sampling.period_s
+    if experiment == "circle":
+        return trajectories.circle(man.arm, exp.circle, exp.circle.period_slow_s if period_s is None else period_s, T)
+    if experiment == "step":
+        return trajectories.step(man.arm, exp.step, T)
+    if experiment == "switch":
+        return trajectories.switch(man.arm, exp.circle, exp.switch, T)
+    return trajectories.push(man.arm, exp.push, T, np.random.default_rng(seed))
+
+
+def run(
+    experiment: str,
+    controller: str,
+    *,
+    period_s: float | None = None,
+    seed: int = 0,
+    model_error: float = 1.0,
+    gain_scale: float = 1.0,
+    man: Manipulator | None = None,
+    ctl: Controllers | None = None,
+    exp: Experiments | None = None,
+    compiled: bool = True,
+) -> Result:
+    """Simulate one experiment with one controller.
+
+    Parameters
+    ----------
+    experiment : ``circle``, ``step``, ``switch`` or ``push``.
+    controller : ``method1``, ``method2``, ``pid-cartesian`` or ``pid-joint``.
+    period_s : circle period (default the slow one, 10 s).
+    seed : seeds the push positions.
+    model_error : scales the documented mismatch of the controller's model (0: perfect model).
+    gain_scale : multiplies Kp, Ki, Kd (the low-gain PID of the paper's remark).
+    """
+    _check_choice("controller", controller, CONTROLLERS)
+    if not (isinstance(seed, int | np.integer) and seed >= 0):
+        raise ValueError(f"seed {seed!r} is not allowed; it must be a non-negative integer")
+    if not (math.isfinite(model_error) and model_error >= 0):
+        raise ValueError(f"model error {model_error!r} is not allowed; it must be a finite number >= 0")
+    man = man if man is not None else load_manipulator()
+    ctl = ctl if ctl is not None else load_controllers()
+    exp = exp if exp is not None else load_experiments()
+    ref = reference(experiment, man, exp, period_s, seed)
+    spec = CONTROLLERS[controller]
+    gains = controller_gains(spec, ctl, man.sampling.period_s, gain_scale)
+    mu = ctl.model_error.vector(model_error)
+    if experiment == "circle":
+        period_s = exp.circle.period_slow_s if period_s is None else period_s
+    meta = {
+        "experiment": experiment,
+        "seed": int(seed),
+        "model_error": float(model_error),
+        "period_s": period_s,
+        "gain_scale": float(gain_scale),
+    }
+    return simulate(man, ctl, spec, ref, gains, mu, compiled=compiled, meta=meta)
+
+
+def compute_metrics(res: Result, exp: Experiments | None = None) -> dict:
+    """The metrics of design.md for the experiment the result comes from."""
+    exp = exp if exp is not None else load_experiments()
+    name = res.meta["experiment"]
+    out = metrics.common_metrics(res)
+    if name == "circle":
+        out.update(metrics.circle_metrics(res, res.meta["period_s"]))
+    elif name == "step":
+        s = exp.step
+        out.update(
+            metrics.step_metrics(
+                res,
+                s.first_switch_s,
+                s.first_switch_s + s.hold_s,
+                math.radians(s.q1_low_deg),
+                math.radians(s.q1_high_deg),
+            )
+        )
+    elif name == "switch":
+        out.update(metrics.switch_metrics(res, exp.switch.switch_time_s))
+    else:
+        out.update(metrics.push_metrics(res, res.events, [exp.push.target_x_m, exp.push.target_y_m]))
+    return out
+
+
+def report(res: Result, exp: Experiments | None = None) -> dict:
+    """The JSON record: experiment, controller, seed, model error and metrics (None = never reached)."""
+    rec = {
+        "experiment": res.meta["experiment"],
+        "controller": res.meta["controller"],
+        "seed": res.meta["seed"],
+        "model_error": res.meta["model_error"],
+    }
+    if res.meta.get("period_s") is not None:
+        rec["period_s"] = res.meta["period_s"]
+    if res.meta.get("gain_scale", 1.0) != 1.0:
+        rec["gain_scale"] = res.meta["gain_scale"]
+    rec["metrics"] = compute_metrics(res, exp)
+    return rec
+
+
+def runs_of_the_paper(exp: Experiments) -> list[tuple[str, str, float | None]]:
+    """Every experiment of the paper for every controller: ``(experiment, controller, period_s)``."""
+    runs = []
+    for c in CONTROLLERS:
+        runs += [("circle", c, exp.circle.period_slow_s), ("circle", c, exp.circle.period_fast_s)]
+        runs += [(e, c, None) for e in ("step", "switch", "push")]
+    return runs
+
+
+def run_all(
+    man: Manipulator | None = None,
+    ctl: Controllers | None = None,
+    exp: Experiments | None = None,
+    seed: int = 0,
+    model_error: float = 1.0,
+    progress=None,
+) -> dict:
+    """Run :func:`runs_of_the_paper`; ``progress`` wraps the iterable (for example ``tqdm``)."""
+    man = man if man is not None else load_manipulator()
+    ctl = ctl if ctl is not None else load_controllers()
+    exp = exp if exp is not None else load_experiments()
+    todo = runs_of_the_paper(exp)
+    out = {}
+    for key in progress(todo) if progress is not None else todo:
+        e, c, p = key
+        out[key] = run(e, c, period_s=p, seed=seed, model_error=model_error, man=man, ctl=ctl, exp=exp)
+    return out

@@ -1,0 +1,128 @@
+"""References of the paper's experiments, sampled at the controller period, and the simulated hand.
+
+A :class:`Reference` holds, per sample, the desired joint angles and velocities, the desired tip
+position and velocity, and the hand: a stiff spring-damper between the tip and a grip point
+(``[grip_x, grip_y, stiffness, damping]``; zero stiffness and damping when the hand has let go).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from pbsm import arm
+from pbsm.params import Arm, Circle, Push, Step, Switch
+
+__all__ = ["Reference", "circle", "step", "switch", "push", "hand_force", "circle_point"]
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A sampled reference: rows are samples ``k = 0..N-1`` at ``t = k T``."""
+
+    t: np.ndarray  # (N,)
+    q_d: np.ndarray  # (N, 2) rad
+    dq_d: np.ndarray  # (N, 2) rad/s
+    r_d: np.ndarray  # (N, 2) m
+    dr_d: np.ndarray  # (N, 2) m/s
+    hand: np.ndarray  # (N, 4): grip x, grip y (m), stiffness (N/m), damping (N s/m)
+    events: tuple = ()  # times of note: the step switches, the trajectory switch, the releases
+
+    def __len__(self) -> int:
+        return self.t.size
+
+    def stacked(self) -> np.ndarray:
+        """``(8, N)``: ``[q_d, dq_d, r_d, dr_d]`` as the closed loop takes them."""
+        return np.vstack([self.q_d.T, self.dq_d.T, self.r_d.T, self.dr_d.T])
+
+
+def _times(duration_s: float, period_s: float) -> np.ndarray:
+    return period_s * np.arange(int(round(duration_s / period_s)))
+
+
+def _from_cartesian(a: Arm, t, r_d, dr_d, hand=None, events=()) -> Reference:
+    q_d = arm.inverse_kinematics(a, r_d)
+    jac = arm.jacobian(a).map(len(t))(q_d.T)
+    jac = np.asarray(jac).reshape(2, len(t), 2).transpose(1, 0, 2)
+    dq_d = np.linalg.solve(jac, dr_d[:, :, None])[:, :, 0]
+    hand = np.zeros((len(t), 4)) if hand is None else hand
+    return Reference(t, q_d, dq_d, r_d, dr_d, hand, tuple(events))
+
+
+def circle_point(c: Circle, phase):
+    """Point and unit tangent direction of the circle at ``phase`` (rad, 0 = rightmost point)."""
+    rad = c.diameter_m / 2
+    ph = np.asarray(phase, dtype=float)
+    pts = np.column_stack([c.centre_x_m + rad * np.cos(ph), c.centre_y_m + rad * np.sin(ph)])
+    tangent = np.column_stack([-np.sin(ph), np.cos(ph)])
+    return pts, tangent
+
+
+def circle(a: Arm, c: Circle, period_s: float, T: float) -> Reference:
+    """The 20 cm circle, counter-clockwise from its rightmost point, for ``c.n_periods`` periods."""
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period {period_s!r} s is not allowed; it must be a positive number of seconds")
+    t = _times(c.n_periods * period_s, T)
+    omega = 2 * math.pi / period_s
+    pts, tangent = circle_point(c, omega * t)
+    return _from_cartesian(a, t, pts, omega * c.diameter_m / 2 * tangent)
+
+
+def switch(a: Arm, c: Circle, s: Switch, T: float) -> Reference:
+    """The circle at the first period, then discontinuously the second, restarted at phase 0."""
+    t = _times(s.switch_time_s + s.after_s, T)
+    first = t < s.switch_time_s
+    omega = np.where(first, 2 * math.pi / s.period_first_s, 2 * math.pi / s.period_second_s)
+    phase = np.where(first, omega * t, omega * (t - s.switch_time_s))
+    pts, tangent = circle_point(c, phase)
+    return _from_cartesian(a, t, pts, (omega * c.diameter_m / 2)[:, None] * tangent, events=(s.switch_time_s,))
+
+
+def step(a: Arm, s: Step, T: float) -> Reference:
+    """q1 switched between its two values every ``hold_s`` (velocity reference zero), q2 held."""
+    t = _times(s.first_switch_s + s.n_switches * s.hold_s, T)
+    n_switched = np.clip(np.floor((t - s.first_switch_s) / s.hold_s) + 1, 0, s.n_switches)
+    high = (n_switched % 2) == 1
+    q_d = np.radians(np.column_stack([np.where(high, s.q1_high_deg, s.q1_low_deg), np.full(t.size, s.q2_deg)]))
+    r_d = np.asarray(arm.forward_kinematics(a).map(t.size)(q_d.T)).T
+    zeros = np.zeros((t.size, 2))
+    events = tuple(s.first_switch_s + i * s.hold_s for i in range(s.n_switches))
+    return Reference(t, q_d, zeros, r_d, zeros.copy(), np.zeros((t.size, 4)), events)
+
+
+def push(a: Arm, p: Push, T: float, rng: np.random.Generator) -> Reference:
+    """A fixed target; the hand drags the tip to random points (seeded ``rng``) and lets go.
+
+    The event times are the moments the hand starts to open; its grip fades over ``release_s``.
+    """
+    cycle = p.drag_s + p.hold_s + p.release_s + p.rest_s
+    t = _times(p.first_push_s + p.n_pushes * cycle, T)
+    target = np.array([p.target_x_m, p.target_y_m])
+    hand = np.zeros((t.size, 4))
+    releases = []
+    for i in range(p.n_pushes):
+        angle = rng.uniform(0.0, 2 * math.pi)
+        dist = rng.uniform(p.distance_min_m, p.distance_max_m)
+        start = p.first_push_s + i * cycle
+        release = start + p.drag_s + p.hold_s
+        active = (t >= start) & (t < release + p.release_s)
+        ramp = np.clip((t[active] - start) / p.drag_s, 0.0, 1.0)
+        smooth = 0.5 * (1 - np.cos(math.pi * ramp))
+        hand[active, 0:2] = target + dist * np.array([math.cos(angle), math.sin(angle)]) * smooth[:, None]
+        grip = np.clip(1.0 - (t[active] - release) / p.release_s, 0.0, 1.0)  # the hand opens
+        hand[active, 2] = p.hand_stiffness_N_m * grip
+        hand[active, 3] = p.hand_damping_N_s_m * grip
+        releases.append(release)
+    r_d = np.tile(target, (t.size, 1))
+    ref = _from_cartesian(a, t, r_d, np.zeros_like(r_d), hand, releases)
+    return ref
+
+
+def hand_force(a: Arm, q, dq, hand):
+    """Force of the hand on the tip (N): ``k (grip - r) - c dr/dt`` (CasADi expressions)."""
+    r = arm.forward_kinematics(a)(q)
+    dr = ca.mtimes(arm.jacobian(a)(q), dq)
+    return hand[2] * (hand[0:2] - r) - hand[3] * dr

@@ -1,0 +1,106 @@
+"""The closed loop: compiled = VM, deterministic, converged sub-steps, sensor and valve models."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pbsm import actuation, arm, controllers, experiments, simulate, trajectories
+from pbsm.controllers import CONTROLLERS
+
+
+def test_compiled_loop_equals_the_vm(man, ctl, exp):
+    ref = trajectories.step(man.arm, exp.step, man.sampling.period_s)
+    ref = dataclasses.replace(
+        ref,
+        t=ref.t[:2000],
+        q_d=ref.q_d[:2000],
+        dq_d=ref.dq_d[:2000],
+        r_d=ref.r_d[:2000],
+        dr_d=ref.dr_d[:2000],
+        hand=ref.hand[:2000],
+    )
+    spec = CONTROLLERS["method1"]
+    gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
+    mu = ctl.model_error.vector(1.0)
+    a = simulate.simulate(man, ctl, spec, ref, gains, mu, compiled=True)
+    b = simulate.simulate(man, ctl, spec, ref, gains, mu, compiled=False)
+    assert np.allclose(a.q, b.q, rtol=0, atol=1e-9)
+    assert np.allclose(a.dp_cmd, b.dp_cmd, rtol=0, atol=1e-8)
+
+
+def test_runs_are_deterministic_for_a_seed():
+    a = experiments.run("push", "method2", seed=3)
+    b = experiments.run("push", "method2", seed=3)
+    c = experiments.run("push", "method2", seed=4)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.f_tip, b.f_tip)
+    assert not np.allclose(a.q, c.q)
+
+
+@pytest.mark.parametrize(
+    ("experiment", "controller"), [("circle", "method2"), ("push", "method1"), ("step", "pid-joint")]
+)
+def test_plant_substeps_are_converged(man, experiment, controller):
+    """Tip error of the plant step against a 4x finer RK4 step below 0.1 mm, on the inputs of a run."""
+    res = experiments.run(experiment, controller)
+    sub = man.sampling.plant_substeps
+    coarse, fine = simulate.replay_tip(man, res, sub), simulate.replay_tip(man, res, 4 * sub)
+    assert np.allclose(coarse, res.r, atol=1e-9)  # the replay is the closed loop's own integration
+    assert np.max(np.hypot(*(coarse - fine).T)) < 1e-4
+
+
+def test_perfect_model_is_the_plant(man):
+    import casadi as ca
+
+    q = ca.SX.sym("q", 2)
+    zero = np.zeros(controllers.N_MODEL_ERROR)
+    qv = np.radians([40.0, -90.0])
+    m_model = ca.Function("m", [q], [controllers.model_torque_functions(man, q, zero)])
+    g_model = ca.Function("g", [q], [controllers.model_gravity(man, q, zero)])
+    assert np.allclose(np.array(m_model(qv)), np.array(actuation.torque_functions(man)(qv)), rtol=1e-14)
+    assert np.allclose(np.array(g_model(qv)), np.array(arm.gravity(man.arm)(qv)), rtol=1e-14)
+
+
+def test_model_error_is_felt_and_scales(ctl):
+    assert ctl.model_error.vector(0.0) == [0.0] * controllers.N_MODEL_ERROR
+    v1, v2 = np.array(ctl.model_error.vector(1.0)), np.array(ctl.model_error.vector(2.0))
+    assert np.allclose(v2, 2 * v1) and np.abs(v1).max() > 0
+    with pytest.raises(ValueError, match="model error nan"):
+        ctl.model_error.vector(math.nan)
+    perfect = experiments.run("step", "method1", model_error=0.0)
+    rough = experiments.run("step", "method1", model_error=1.0)
+    assert np.abs(perfect.dp_cmd - rough.dp_cmd).max() > 0.01
+
+
+def test_encoder_quantisation(man):
+    res = 2 * math.pi / man.sensor.encoder_counts_per_rev
+    q = np.array([0.1234567, -1.3])
+    qm = simulate.quantize(man, q)
+    assert np.all(np.abs(qm - q) <= res / 2 + 1e-15)
+    assert np.allclose(qm / res, np.round(qm / res))
+
+
+def test_valve_saturation_is_counted():
+    """The PID's derivative kick on a 40 deg step asks for far more than the valves give."""
+    res = experiments.run("step", "pid-cartesian")
+    assert res.saturated.any() and np.abs(res.dp_cmd).max() > 3.0
+    assert not experiments.run("step", "method2").saturated.any()
+
+
+def test_controllers_share_the_one_law(ctl, man):
+    """The PID baselines are the PBSMC gains with lambda = 0 and no limit."""
+    T = man.sampling.period_s
+    pb = controllers.controller_gains(CONTROLLERS["method2"], ctl, T)
+    pid = controllers.controller_gains(CONTROLLERS["pid-joint"], ctl, T)
+    assert pid[:3] == pb[:3] and pid[3] == 0.0 and math.isinf(pid[4])
+    low = controllers.controller_gains(CONTROLLERS["pid-joint"], ctl, T, gain_scale=0.2)
+    assert np.allclose(low[:3], np.array(pid[:3]) * 0.2)
+    with pytest.raises(ValueError, match="gain_scale -1"):
+        controllers.controller_gains(CONTROLLERS["pid-joint"], ctl, T, gain_scale=-1)
+
+
+def test_simulate_checks_sizes(man, ctl, exp):
+    ref = trajectories.step(man.arm, exp.step, man.sampling.period_s)
+    with pytest.raises(ValueError, match="gains need 6"):
+        simulate.simulate(man, ctl, CONTROLLERS["method2"], ref, [1.0], np.zeros(9))
