@@ -66,11 +66,10 @@ def _codegen(args) -> int:
 
 
 def _metrics_table(rec: dict) -> str:
-    head = f"{rec['experiment']} / {rec['controller']} (seed {rec['seed']}, model error {rec['model_error']:g})"
-    lines = [head]
-    for key, value in rec["metrics"].items():
-        shown = "never" if value is None else f"{value:.4g}"
-        lines.append(f"  {key:36s} {shown:>10s}")
+    from pbsm.report import format_value, run_label
+
+    lines = [f"{run_label(rec)} / {rec['controller']} (seed {rec['seed']}, model error {rec['model_error']:g})"]
+    lines += [f"  {key:36s} {format_value(value):>10s}" for key, value in rec["metrics"].items()]
     return "\n".join(lines)
 
 
@@ -96,7 +95,7 @@ def _reproduce(args) -> int:
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from pbsm import experiments, params, plots
+    from pbsm import experiments, params, plots, report
 
     out = Path(args.out)
     manifest = out / _REPRODUCE_MANIFEST
@@ -118,32 +117,11 @@ def _reproduce(args) -> int:
         save(name, fig)
     records = [experiments.report(res, exp) for res in results.values()]
     (out / "metrics.json").write_text(json.dumps(records, indent=2) + "\n")
-    (out / "summary.md").write_text(_summary(records))
+    (out / "summary.md").write_text(report.summary_markdown(records))
     written += ["metrics.json", "summary.md"]
     manifest.write_text("\n".join(sorted(written)) + "\n")
     print(f"wrote {len(written)} files to {out}")
     return 0
-
-
-def _summary(records: list[dict]) -> str:
-    lines = ["# pbsm reproduce: metrics of every experiment and controller", ""]
-    by_exp: dict = {}
-    for rec in records:
-        label = rec["experiment"] + (f" ({rec['period_s']:g} s)" if "period_s" in rec else "")
-        by_exp.setdefault(label, []).append(rec)
-    for label, recs in by_exp.items():
-        keys = list(recs[0]["metrics"])
-        lines += [
-            f"## {label}",
-            "",
-            "| metric | " + " | ".join(r["controller"] for r in recs) + " |",
-            "| --- |" + " ---: |" * len(recs),
-        ]
-        for k in keys:
-            vals = ["never" if r["metrics"][k] is None else f"{r['metrics'][k]:.4g}" for r in recs]
-            lines.append(f"| {k} | " + " | ".join(vals) + " |")
-        lines.append("")
-    return "\n".join(lines)
 
 
 def _parser() -> _Parser:

@@ -243,7 +243,7 @@ def push_animation(man: Manipulator, res, every: int = 40):
     """The push test as a matplotlib animation: the arm, the target (+) and the hand (square) while it holds."""
     from matplotlib import animation
 
-    fig, ax = plt.subplots(figsize=(5, 4.5))
+    fig, ax = plt.subplots(figsize=(4.5, 4), dpi=60)
     elbow = np.asarray(arm.elbow_position(man.arm).map(res.t.size)(res.q.T)).T
     (links,) = ax.plot([], [], "-o", lw=3, color="C0")
     (grip,) = ax.plot([], [], "s", color="C3", ms=6)
