@@ -40,11 +40,14 @@ PA_PER_BAR = 1.0e5  # unit conversion, not a physical parameter
 
 def _pair_lengths(mg: MuscleGroup, qj: ca.SX) -> ca.SX:
     """Anchor-to-attachment distances of the ``+`` and ``-`` muscle of a pair (m)."""
-    theta = qj - math.radians(mg.neutral_angle_deg)
+    # sin and cos of theta = q - q_neutral by the angle-difference identity (shared with the arm's)
+    n = math.radians(mg.neutral_angle_deg)
+    sq, cq = ca.sin(qj), ca.cos(qj)
+    sin_t, cos_t = sq * math.cos(n) - cq * math.sin(n), cq * math.cos(n) + sq * math.sin(n)
     d, h, a = mg.anchor_distance_m, mg.anchor_offset_m, mg.lever_m
     out = []
     for s in (1.0, -1.0):
-        out.append(ca.sqrt((d - s * a * ca.sin(theta)) ** 2 + (h - a * ca.cos(theta)) ** 2))
+        out.append(ca.sqrt((d - s * a * sin_t) ** 2 + (h - a * cos_t) ** 2))
     return ca.vertcat(*out)
 
 
@@ -79,7 +82,7 @@ def muscle_geometry(man: Manipulator) -> ca.Function:
     for j, mg in enumerate(man.muscle_groups):
         active = _pair_lengths(mg, q[j]) - connector_length(mg)
         lengths.append(active)
-        eps.append(1.0 - active / (mg.n_series * mg.l0_m))
+        eps.append(1.0 - active * (1.0 / (mg.n_series * mg.l0_m)))
         dl.append(ca.jacobian(active, q)[:, j])
     return ca.Function(
         "muscle_geometry", [q], [ca.vertcat(*lengths), ca.vertcat(*eps), ca.vertcat(*dl)], ["q"], ["L", "eps", "dL_dq"]

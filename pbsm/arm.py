@@ -37,8 +37,10 @@ def _points(arm: Arm, q: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     """Elbow, tip and the two centres of mass for joint angles ``q``."""
     l1, l2 = arm.link1.length_m, arm.link2.length_m
     c1, c2 = arm.link1.com_m, arm.link2.com_m
-    u1 = ca.vertcat(ca.cos(q[0]), ca.sin(q[0]))
-    u2 = ca.vertcat(ca.cos(q[0] + q[1]), ca.sin(q[0] + q[1]))
+    # the sines and cosines of q1 and q2 alone (angle sums by identity): fewer transcendental calls
+    s1, c1_, s2, c2_ = ca.sin(q[0]), ca.cos(q[0]), ca.sin(q[1]), ca.cos(q[1])
+    u1 = ca.vertcat(c1_, s1)
+    u2 = ca.vertcat(c1_ * c2_ - s1 * s2, s1 * c2_ + c1_ * s2)
     elbow = l1 * u1
     return elbow, elbow + l2 * u2, c1 * u1, elbow + c2 * u2
 
@@ -58,8 +60,12 @@ def _potential_terms(arm: Arm, q: ca.SX) -> ca.SX:
 def energies(arm: Arm) -> ca.Function:
     """``arm_energy(q, dq) -> (T, V)``: kinetic and potential energy (J), ``V = 0`` at ``y = 0``."""
     q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
-    _, _, p1, p2 = _points(arm, q)
-    v1, v2 = ca.jtimes(p1, q, dq), ca.jtimes(p2, q, dq)
+    # Kinetic energy does not depend on the frame the velocities are written in: use link 1's frame,
+    # which turns at dq1, so that T (and M) depend on q2 alone and the derived expressions stay lean.
+    l1, c1, c2 = arm.link1.length_m, arm.link1.com_m, arm.link2.com_m
+    r1 = ca.vertcat(c1, 0.0)
+    r2 = ca.vertcat(l1 + c2 * ca.cos(q[1]), c2 * ca.sin(q[1]))
+    v1, v2 = (ca.jtimes(r, q, dq) + dq[0] * ca.vertcat(-r[1], r[0]) for r in (r1, r2))
     w1, w2 = dq[0], dq[0] + dq[1]
     kin = 0.5 * (
         arm.link1.mass_kg * ca.dot(v1, v1)
@@ -133,10 +139,12 @@ def gravity_terms(arm: Arm) -> ca.Function:
 
 @functools.lru_cache(maxsize=8)
 def forward_dynamics(arm: Arm) -> ca.Function:
-    """``arm_accel(q, dq, tau) -> ddq``: ``M^{-1} (tau - c - g)`` (2x2 solve)."""
+    """``arm_accel(q, dq, tau) -> ddq``: ``M^{-1} (tau - c - g)`` (2x2, by the adjugate)."""
     q, dq, tau = ca.SX.sym("q", 2), ca.SX.sym("dq", 2), ca.SX.sym("tau", 2)
     rhs = tau - coriolis(arm)(q, dq) - gravity(arm)(q)
-    ddq = ca.solve(mass_matrix(arm)(q), rhs)
+    m = mass_matrix(arm)(q)
+    inv_det = 1.0 / (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])
+    ddq = inv_det * ca.vertcat(m[1, 1] * rhs[0] - m[0, 1] * rhs[1], m[0, 0] * rhs[1] - m[1, 0] * rhs[0])
     return ca.Function("arm_accel", [q, dq, tau], [ddq], ["q", "dq", "tau"], ["ddq"])
 
 

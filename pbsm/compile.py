@@ -18,8 +18,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["CFLAGS", "cache_dir", "c_compiler", "generate_source", "compile_functions"]
+__all__ = ["CFLAGS", "cache_dir", "c_compiler", "generate_source", "compile_functions", "BufferedCall"]
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 _warned = False
@@ -81,3 +82,35 @@ def compile_functions(functions: Sequence[ca.Function], libname: str) -> dict[st
                 raise RuntimeError(f"compiling {libname} failed:\n{proc.stderr.strip()}")
             os.replace(out, lib)  # atomic: a concurrent build of the same source is harmless
     return {fn.name(): ca.external(fn.name(), str(lib)) for fn in functions}
+
+
+class BufferedCall:
+    """Evaluate a CasADi function on preallocated NumPy arrays through its buffer interface.
+
+    A plain call converts every argument to a ``DM`` and every result back, which for a chunk of a
+    closed loop costs more than the computation.  Here the inputs are copied into fixed
+    column-major arrays (a single column is repeated across a wider input) and the function writes
+    its results in place.  The returned arrays are overwritten by the next call.
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self._ins = [np.zeros(fn.size_in(i), order="F") for i in range(fn.n_in())]
+        self._outs = [np.zeros(fn.size_out(i), order="F") for i in range(fn.n_out())]
+        for i in range(fn.n_in()):
+            if fn.nnz_in(i) != fn.numel_in(i):
+                raise ValueError(f"input {fn.name_in(i)} of {fn.name()} is sparse; BufferedCall needs dense inputs")
+        self._buf, self._eval = fn.buffer()
+        for i, arr in enumerate(self._ins):
+            self._buf.set_arg(i, memoryview(arr.reshape(-1, order="F")))
+        for i, arr in enumerate(self._outs):
+            self._buf.set_res(i, memoryview(arr.reshape(-1, order="F")))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        if len(args) != len(self._ins):
+            raise ValueError(f"{self.fn.name()} takes {len(self._ins)} inputs, got {len(args)}")
+        for dst, src in zip(self._ins, args, strict=True):
+            src = np.asarray(src, dtype=float)
+            dst[...] = src.reshape(dst.shape[0], -1) if src.size != dst.size or src.ndim != 2 else src
+        self._eval()
+        return self._outs

@@ -8,7 +8,7 @@ states ``z`` (4).  Inputs: pressure set points ``p_ref`` (4, bar) and an externa
 
 and ``M ddq + c + g = tau`` (see :mod:`pbsm.arm`).  End stops are rubber bumpers beyond the joint
 limits (Hunt-Crossley contact, whose force grows smoothly from zero); friction is viscous plus a
-smoothed Coulomb term.
+smoothed Coulomb term (:func:`pbsm.smoothing.soft_sign`).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 
 from pbsm import actuation, arm, pneumatics
 from pbsm.params import Joint, Manipulator
+from pbsm.smoothing import soft_sign
 
 __all__ = ["N_STATES", "Q", "DQ", "P", "Z", "plant_ode", "rk4_step", "plant_step", "initial_state", "rollout"]
 
@@ -35,10 +36,10 @@ def _joint_torque_passive(joint: Joint, q, dq, friction: bool, end_stops: bool):
         lo, hi = math.radians(joint.min_deg), math.radians(joint.max_deg)
         alpha = joint.stop_damping_s_rad if friction else 0.0
         for depth, rate, sign in ((ca.fmax(q - hi, 0.0), dq, -1.0), (ca.fmax(lo - q, 0.0), -dq, 1.0)):
-            tau += sign * joint.stop_stiffness_N_m_rad1_5 * depth**1.5 * ca.fmax(1.0 + alpha * rate, 0.0)
+            tau += sign * joint.stop_stiffness_N_m_rad1_5 * depth * ca.sqrt(depth) * ca.fmax(1.0 + alpha * rate, 0.0)
     if friction:
         tau -= joint.viscous_friction_N_m_s_rad * dq
-        tau -= joint.coulomb_friction_N_m * ca.tanh(dq / joint.coulomb_smoothing_rad_s)
+        tau -= joint.coulomb_friction_N_m * soft_sign(dq * (1.0 / joint.coulomb_smoothing_rad_s))
     return tau
 
 
@@ -60,12 +61,13 @@ def plant_ode(
     m = actuation.torque_functions(man)(q)
     _, _, dl = actuation.muscle_geometry(man)(q)
     vol = actuation.muscle_volumes(man)(q)
-    vol_rate = ca.jtimes(vol, q, dq)
+    # virtual work of the gas: dV_i/dq_j = m_i(q) / PA_PER_BAR (eq. 14 per pascal), exact for the fit
+    vol_rate = [m[i] * (1.0 / actuation.PA_PER_BAR) * dq[i // 2] for i in range(4)]
     tau = ca.SX.zeros(2)
     dp, dz = [], []
     for i, mg in enumerate(groups):
         j = i // 2
-        eps_rate = -dl[i] * dq[j] / (mg.n_series * mg.l0_m)
+        eps_rate = -dl[i] * dq[j] * (1.0 / (mg.n_series * mg.l0_m))
         factor = pneumatics.hysteresis_factor(mg, z[i]) if friction else 1.0
         if actuation_on:
             tau[j] += p[i] * m[i] * factor
@@ -90,7 +92,8 @@ def rk4_step(ode: ca.Function, dt: float, substeps: int, name: str) -> ca.Functi
         k3 = ode(x + h / 2 * k2, *u)
         k4 = ode(x + h * k3, *u)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, args, [x], [ode.name_in(i) for i in range(ode.n_in())], ["x_next"])
+    names = [ode.name_in(i) for i in range(ode.n_in())]
+    return ca.Function(name, args, [x], names, ["x_next"], {"cse": True})
 
 
 @functools.lru_cache(maxsize=16)

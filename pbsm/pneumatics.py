@@ -5,10 +5,11 @@ Section IV-B).  Seen from outside, it drives the gauge pressure toward its clipp
 time constant and a flow (slew) limit, while the muscle's own volume change compresses or expands
 the air, which the regulator has to reject:
 
-    dp/dt = S tanh(db(p_set - p) / (tau_v S)) - n (p + p_atm) (dV/dt) / V,
+    dp/dt = S s(db(p_set - p) / (tau_v S)) - n (p + p_atm) (dV/dt) / V,
 
 with ``p_set = clip(p_ref, p_min, p_max)``, ``S`` the slew limit, ``n`` the polytropic index and
-``db(e) = e - d tanh(e/d)`` a smooth dead band of width ``d`` (valve non-linearity).  This couples
+``db(e) = e - d s(e/d)`` a smooth dead band of width ``d`` (valve non-linearity), where
+``s`` is the smooth sign :func:`pbsm.smoothing.soft_sign`.  This couples
 the pressures to the joint velocities: the plant is not a cascade of pneumatics then mechanics.
 
 Hysteresis of the PPAM force (friction between the pleats) is a Dahl model per muscle:
@@ -21,6 +22,7 @@ from __future__ import annotations
 import casadi as ca
 
 from pbsm.params import MuscleGroup, Pneumatics
+from pbsm.smoothing import soft_sign
 
 __all__ = ["set_point", "regulator_rate", "regulator_ode", "hysteresis_rate", "hysteresis_factor"]
 
@@ -32,7 +34,7 @@ def set_point(pn: Pneumatics, p_ref):
 
 def _deadband(pn: Pneumatics, err):
     d = pn.deadband_bar
-    return err - d * ca.tanh(err / d) if d > 0 else err
+    return err - d * soft_sign(err * (1.0 / d)) if d > 0 else err
 
 
 def regulator_rate(pn: Pneumatics, p, p_ref, volume, volume_rate):
@@ -42,7 +44,7 @@ def regulator_rate(pn: Pneumatics, p, p_ref, volume, volume_rate):
     """
     err = _deadband(pn, set_point(pn, p_ref) - p)
     slew = pn.slew_limit_bar_s
-    valve = slew * ca.tanh(err / (pn.time_constant_s * slew))
+    valve = slew * soft_sign(err * (1.0 / (pn.time_constant_s * slew)))
     return valve - pn.polytropic_index * (p + pn.atmospheric_pressure_bar) * volume_rate / volume
 
 
@@ -55,7 +57,7 @@ def regulator_ode(pn: Pneumatics, volume_m3: float) -> ca.Function:
 
 def hysteresis_rate(mg: MuscleGroup, z, eps_rate):
     """``dz/dt`` of the Dahl hysteresis state for contraction rate ``eps_rate`` (1/s)."""
-    return (eps_rate - ca.fabs(eps_rate) * z) / mg.hysteresis_contraction
+    return (eps_rate - ca.fabs(eps_rate) * z) * (1.0 / mg.hysteresis_contraction)
 
 
 def hysteresis_factor(mg: MuscleGroup, z):

@@ -29,20 +29,21 @@ __all__ = [
     "closed_loop_step",
     "closed_loop_chunk",
     "initial_state",
+    "chunk_runner",
     "simulate",
     "replay_tip",
 ]
 
 CHUNK = 1000
 N_XC = plant.N_STATES + 8  # plant, a(k-1), a(k-2), previous measured angles, velocity estimate
-N_Y = 7  # Delta-p (2), law output (2), valve saturation flag, tip force (2)
+N_Y = 11  # Delta-p (2), law output (2), valve saturation flag, tip force (2), tip position (2) and velocity (2)
 
 
 def quantize(man: Manipulator, q):
     """Encoder reading of ``q``: the nearest multiple of one count (CasADi or NumPy)."""
     res = 2 * math.pi / man.sensor.encoder_counts_per_rev
     floor = ca.floor if isinstance(q, (ca.SX, ca.MX)) else np.floor
-    return res * floor(q / res + 0.5)
+    return res * floor(q * (1.0 / res) + 0.5)
 
 
 @functools.lru_cache(maxsize=16)
@@ -58,7 +59,8 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec) -
     """``closed_loop_step(xc, ref, hand, gains, mu) -> (xc_next, y)``: one controller period.
 
     ``xc`` (20): plant state, ``a(k-1)``, ``a(k-2)``, the previous encoder angles and the velocity
-    estimate.  ``y`` (7): Delta-p commands, the law's output, valve saturation (0/1), tip force.
+    estimate.  ``y`` (11): Delta-p commands, the law's output, valve saturation (0/1), tip force, tip
+    position and tip velocity (all at the start of the period).
     """
     xc, ref, hand = ca.SX.sym("xc", N_XC), ca.SX.sym("ref", 8), ca.SX.sym("hand", 4)
     gains, mu = ca.SX.sym("gains", 6), ca.SX.sym("mu", N_MODEL_ERROR)
@@ -76,8 +78,10 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec) -
     step = plant.rk4_step(_plant_with_hand(man), T, man.sampling.plant_substeps, "plant_hand_step")
     x_next = step(x, p_ref, hand)
     f_tip = trajectories.hand_force(man.arm, x[plant.Q], x[plant.DQ], hand)
+    r = arm.forward_kinematics(man.arm)(x[plant.Q])
+    dr = ca.mtimes(arm.jacobian(man.arm)(x[plant.Q]), x[plant.DQ])
     xc_next = ca.vertcat(x_next, a, a1, q_m, dq_m)
-    y = ca.vertcat(dp, f, saturated, f_tip)
+    y = ca.vertcat(dp, f, saturated, f_tip, r, dr)
     name = f"closed_loop_step_{spec.space}"
     return ca.Function(
         name, [xc, ref, hand, gains, mu], [xc_next, y], ["xc", "ref", "hand", "gains", "mu"], ["xc_next", "y"]
@@ -94,13 +98,16 @@ def closed_loop_chunk(man: Manipulator, ctl: Controllers, spec: ControllerSpec, 
 _COMPILED: dict = {}
 
 
-def _chunk_function(man: Manipulator, ctl: Controllers, spec: ControllerSpec, compiled: bool) -> ca.Function:
-    fn = closed_loop_chunk(man, ctl, spec)
-    if not compiled:
-        return fn
-    key = (man, ctl, spec.space)
+def chunk_runner(
+    man: Manipulator, ctl: Controllers, spec: ControllerSpec, compiled: bool = True
+) -> compile.BufferedCall:
+    """The closed-loop chunk, compiled (or in the VM), ready to be called on NumPy arrays; cached."""
+    key = (man, ctl, spec.space, compiled)
     if key not in _COMPILED:
-        _COMPILED[key] = compile.compile_functions([fn], f"pbsm_loop_{spec.space}")[fn.name()]
+        fn = closed_loop_chunk(man, ctl, spec)
+        if compiled:
+            fn = compile.compile_functions([fn], f"pbsm_loop_{spec.space}")[fn.name()]
+        _COMPILED[key] = compile.BufferedCall(fn)
     return _COMPILED[key]
 
 
@@ -157,30 +164,25 @@ def simulate(
     mu = np.asarray(mu, dtype=float)
     if gains.shape != (6,) or mu.shape != (N_MODEL_ERROR,):
         raise ValueError(f"gains need 6 entries and mu {N_MODEL_ERROR}; got {gains.size} and {mu.size}")
-    fn = _chunk_function(man, ctl, spec, compiled)
+    run = chunk_runner(man, ctl, spec, compiled)
     n = len(ref)
     refs, hands = ref.stacked(), ref.hand.T
     pad = (-n) % CHUNK
     refs = np.hstack([refs, np.repeat(refs[:, -1:], pad, axis=1)])
     hands = np.hstack([hands, np.zeros((4, pad))])
-    xc = initial_state(man, ctl, ref.q_d[0])
-    xs, ys = [xc[:, None]], []
+    states = np.empty((N_XC, n + pad + 1))
+    y = np.empty((N_Y, n + pad))
+    states[:, 0] = initial_state(man, ctl, ref.q_d[0])
     for start in range(0, n + pad, CHUNK):
         sl = slice(start, start + CHUNK)
-        x_chunk, y_chunk = fn(xc, refs[:, sl], hands[:, sl], gains, mu)
-        x_chunk, y_chunk = np.asarray(x_chunk), np.asarray(y_chunk)
-        xs.append(x_chunk)
-        ys.append(y_chunk)
-        xc = x_chunk[:, -1]
-    states = np.hstack(xs)[:, :n]
-    y = np.hstack(ys)[:, :n]
+        x_chunk, y_chunk = run(states[:, start], refs[:, sl], hands[:, sl], gains, mu)
+        states[:, start + 1 : start + CHUNK + 1] = x_chunk
+        y[:, sl] = y_chunk
+    states, y = states[:, :n], y[:, :n]
     q, dq = states[plant.Q], states[plant.DQ]
     p_m, pn = ctl.delta_p.mean_pressure_bar, man.pneumatics
     dp = y[0:2].T
     wanted = np.column_stack([p_m + dp[:, 0], p_m - dp[:, 0], p_m + dp[:, 1], p_m - dp[:, 1]])
-    r = np.asarray(arm.forward_kinematics(man.arm).map(n)(q)).T
-    jac = np.asarray(arm.jacobian(man.arm).map(n)(q)).reshape(2, n, 2).transpose(1, 0, 2)
-    dr = np.einsum("nij,nj->ni", jac, dq.T)
     return Result(
         t=ref.t,
         q=q.T,
@@ -188,8 +190,8 @@ def simulate(
         p=states[plant.P].T,
         q_d=ref.q_d,
         dq_d=ref.dq_d,
-        r=r,
-        dr=dr,
+        r=y[7:9].T,
+        dr=y[9:11].T,
         r_d=ref.r_d,
         dp_cmd=dp,
         p_ref=np.clip(wanted, pn.min_pressure_bar, pn.max_pressure_bar),
