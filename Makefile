@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 NBVAL := --nbval --nbval-current-env --nbval-sanitize-with notebooks/sanitize.cfg
 
-.PHONY: install test lint pytest reproduce codegen lab notebooks clean
+.PHONY: install test lint pytest reproduce codegen lab notebooks bench clean
 
 install: $(STAMP)
 
@@ -16,8 +16,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check pbsm tests notebooks
-	$(BIN)/ruff format --check pbsm tests
+	$(BIN)/ruff check pbsm tests notebooks benchmarks
+	$(BIN)/ruff format --check pbsm tests benchmarks
 
 pytest: $(STAMP)
 	$(BIN)/pytest tests notebooks $(NBVAL)
@@ -39,3 +39,6 @@ notebooks: $(STAMP)
 
 clean:
 	rm -rf results .pytest_cache
+
+bench: $(STAMP)
+	$(BIN)/pbsm bench

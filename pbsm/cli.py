@@ -1,4 +1,4 @@
-"""The ``pbsm`` command: regenerate the C code and run the paper's experiments headless."""
+"""The ``pbsm`` command: regenerate the C code, run the paper's experiments headless, time the closed loop."""
 
 from __future__ import annotations
 
@@ -124,6 +124,44 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _bench(args) -> int:
+    import importlib
+    import json as _json
+
+    root = Path(__file__).resolve().parent.parent
+    if not (root / "benchmarks" / "run.py").exists():
+        raise UsageError(f"pbsm bench needs the source tree: {root / 'benchmarks'} is missing")
+    if args.json is not None:
+        _refuse_overwrite(args.json, args.force)
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    bench = importlib.import_module("benchmarks.run")
+    rec = bench.run(quick=args.quick, progress=lambda msg: print(f"timing {msg} ...", file=sys.stderr, flush=True))
+    print(f"10 s circle, method 2, T = 1 ms (median of several runs{', quick' if args.quick else ''})")
+    print(
+        f"  {'implementation':18s} {'simulated s':>11s} {'wall s':>10s} {'x real time':>12s} {'vs compiled':>12s} "
+        f"{'max dev mm':>11s}"
+    )
+    for name, v in rec["implementations"].items():
+        print(
+            f"  {name:18s} {v['sim_duration_s']:11.1f} {v['wall_s']:10.4g} {v['realtime_factor']:12.4g} "
+            f"{rec['speedup'][name]:11.4g}x {v['max_tip_deviation_mm']:11.2g}"
+        )
+    c = rec["c_loop"]
+    print(f"  {'pure C loop':18s} {c['sim_duration_s']:11.1f} {c['wall_s']:10.4g} {c['realtime_factor']:12.4g}")
+    b = rec["batch"]
+    print(f"law step in C: {rec['law_step_ns']:.1f} ns; compile of the closed loop: {rec['compile_s']:.1f} s")
+    print(
+        f"batch: {b['runs']} runs x {b['sim_duration_s']:g} s in {b['wall_s']:.3g} s ({b['threads']} thread(s)): "
+        f"{b['runs'] * b['sim_duration_s'] / b['wall_s']:.0f} simulated s per wall s"
+    )
+    for name, ok in rec["targets"].items():
+        print(f"  [{'x' if ok else ' '}] {name}")
+    if args.json is not None:
+        args.json.write_text(_json.dumps(rec, indent=2) + "\n")
+    return 0
+
+
 def _parser() -> _Parser:
     parser = _Parser(prog="pbsm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -149,6 +187,11 @@ def _parser() -> _Parser:
     p.add_argument("--out", default="results", help="output folder (default results)")
     p.add_argument("--force", action="store_true", help="write into a folder that holds other files")
     p.set_defaults(func=_reproduce)
+    p = sub.add_parser("bench", help="time the compiled closed loop against python-control, SciPy, NumPy and C")
+    p.add_argument("--quick", action="store_true", help="shorter simulated time for the slow implementations")
+    p.add_argument("--json", type=Path, default=None, help="also write the timings to this JSON file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    p.set_defaults(func=_bench)
     return parser
 
 

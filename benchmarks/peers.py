@@ -1,0 +1,196 @@
+"""The 10 s circle with method 2, built five ways (and a pure C loop), each timed on the same model."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import control as ct
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from benchmarks.numpy_model import NumpyModel
+from pbsm import compile, controllers, simulate
+from pbsm.simulate import N_XC
+
+HERE = Path(__file__).resolve().parent
+
+
+class Case:
+    """One benchmark case: the model, the method-2 gains, the model error and the reference."""
+
+    def __init__(self, man, ctl, ref, mu):
+        self.man, self.ctl, self.ref = man, ctl, ref
+        self.spec = controllers.CONTROLLERS["method2"]
+        self.gains = np.array(controllers.controller_gains(self.spec, ctl, man.sampling.period_s))
+        self.mu = np.asarray(mu, dtype=float)
+        self.xc0 = simulate.initial_state(man, ctl, ref.q_d[0])
+        self.refs = ref.stacked()
+        self.numpy = NumpyModel(man, ctl, self.gains, self.mu)
+
+    def steps(self, duration_s: float) -> int:
+        return min(len(self.ref), int(round(duration_s / self.man.sampling.period_s)))
+
+    def tips_of_states(self, xs: np.ndarray) -> np.ndarray:
+        return np.array([self.numpy.tip(x)[0] for x in xs])
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def pbsm_run(case: Case, n: int, compiled: bool):
+    """The project's closed loop (``pbsm.simulate``): compiled C or the CasADi VM."""
+    ref = case.ref
+    short = type(ref)(ref.t[:n], ref.q_d[:n], ref.dq_d[:n], ref.r_d[:n], ref.dr_d[:n], ref.hand[:n], ref.events)
+    wall, res = _timed(lambda: simulate.simulate(case.man, case.ctl, case.spec, short, case.gains, case.mu, compiled))
+    return wall, res.r
+
+
+def numpy_loop(case: Case, n: int):
+    """A plain fixed-step loop: the NumPy controller, then the NumPy RK4 plant step."""
+    nm, refs, hand = case.numpy, case.refs, case.ref.hand
+
+    def run():
+        x, c = case.xc0[:12].copy(), case.xc0[12:].copy()
+        tips = np.empty((n, 2))
+        for k in range(n):
+            tips[k] = nm.tip(x)[0]
+            c, p_ref = nm.controller(c, x, refs[:, k])
+            x = nm.step(x, p_ref, hand[k])
+        return tips
+
+    return _timed(run)
+
+
+def scipy_solve_ivp(case: Case, n: int):
+    """The NumPy plant right-hand side integrated by ``solve_ivp`` (RK45) between controller samples."""
+    nm, refs, hand, T = case.numpy, case.refs, case.ref.hand, case.man.sampling.period_s
+
+    def run():
+        x, c = case.xc0[:12].copy(), case.xc0[12:].copy()
+        tips = np.empty((n, 2))
+        for k in range(n):
+            tips[k] = nm.tip(x)[0]
+            c, p_ref = nm.controller(c, x, refs[:, k])
+            sol = solve_ivp(nm.ode_t, (0.0, T), x, args=(p_ref, hand[k]), rtol=1e-8, atol=1e-10)
+            x = sol.y[:, -1]
+        return tips
+
+    return _timed(run)
+
+
+def python_control(case: Case, n: int):
+    """``ct.nlsys`` plant and discrete controller (``dt = T``), ``ct.interconnect``, ``ct.input_output_response``."""
+    nm, T = case.numpy, case.man.sampling.period_s
+    xs = [f"x{i}" for i in range(12)]
+    refs = ["qd1", "qd2", "dqd1", "dqd2", "rdx", "rdy", "drdx", "drdy"]
+    hands = ["hx", "hy", "hk", "hc"]
+    pref = ["p1", "p2", "p3", "p4"]
+    plant = ct.nlsys(
+        lambda t, x, u, params: nm.step(x, u[0:4], u[4:8]),
+        lambda t, x, u, params: x,
+        inputs=pref + hands,
+        outputs=xs,
+        states=12,
+        dt=T,
+        name="plant",
+    )
+    ctrl = ct.nlsys(
+        lambda t, c, u, params: nm.controller(c, u[0:12], u[12:20])[0],
+        lambda t, c, u, params: nm.controller(c, u[0:12], u[12:20])[1],
+        inputs=xs + refs,
+        outputs=pref,
+        states=8,
+        dt=T,
+        name="method2",
+    )
+    loop = ct.interconnect([plant, ctrl], inputs=refs + hands, outputs=xs, dt=T)
+    t = T * np.arange(n)
+    U = np.vstack([case.refs[:, :n], case.ref.hand[:n].T])
+    x0 = np.concatenate([case.xc0[:12], case.xc0[12:]])
+    wall, resp = _timed(lambda: ct.input_output_response(loop, t, U, x0))
+    return wall, case.tips_of_states(resp.outputs.T)
+
+
+def c_loop(case: Case, n: int, workdir: Path):
+    """The generated closed-loop step iterated by ``benchmarks/c_loop.c`` (no Python in the loop)."""
+    step = simulate.closed_loop_step(case.man, case.ctl, case.spec)
+    src, hdr = compile.generate_source([step], "bench_loop")
+    (workdir / "bench_loop.c").write_text(src)
+    (workdir / "bench_loop.h").write_text(hdr)
+    exe = workdir / "c_loop"
+    cc = compile.c_compiler()
+    cmd = [
+        cc,
+        *[f for f in compile.CFLAGS if f not in ("-fPIC", "-shared")],
+        "-D_POSIX_C_SOURCE=199309L",
+        f"-I{workdir}",
+        str(HERE / "c_loop.c"),
+        str(workdir / "bench_loop.c"),
+        "-lm",
+        "-o",
+        str(exe),
+    ]
+    subprocess.run(cmd, check=True, capture_output=True)
+    head = np.concatenate([[n], case.xc0, case.gains, case.mu])
+    steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T]).T
+    inp, outp = workdir / "in.bin", workdir / "out.bin"
+    np.concatenate([head, steps.ravel()]).astype(np.float64).tofile(inp)
+    subprocess.run([str(exe), str(inp), str(outp)], check=True)
+    data = np.fromfile(outp)
+    return float(data[N_XC]), data[:N_XC]
+
+
+def batched(case: Case, runs: int, n: int, rng: np.random.Generator, threads: int = 1):
+    """``runs`` closed loops with sampled model errors through one mapped, compiled function.
+
+    Runs whole chunks: ``n`` is rounded up to a multiple of ``pbsm.simulate.CHUNK``; returns the
+    final states (20 x runs).
+    """
+    chunk = simulate.closed_loop_chunk(case.man, case.ctl, case.spec)
+    mode = "thread" if threads > 1 else "serial"
+    fn = chunk.map(runs, mode, threads) if threads > 1 else chunk.map(runs)
+    lib = compile.compile_functions([fn], f"pbsm_batch_{runs}_{mode}")[fn.name()]
+    call = compile.BufferedCall(lib)
+    scales = rng.uniform(0.0, 2.0, runs)
+    mus = np.column_stack([np.array(case.ctl.model_error.vector(s)) for s in scales])
+    C = simulate.CHUNK
+    pad = (-n) % C
+    refs = np.hstack([case.refs[:, :n], np.repeat(case.refs[:, n - 1 : n], pad, axis=1)])
+    hands = np.hstack([case.ref.hand[:n].T, np.zeros((4, pad))])
+    gains = np.tile(np.tile(case.gains[:, None], (1, C)), (1, runs))
+    mu_all = np.hstack([np.tile(mus[:, b : b + 1], (1, C)) for b in range(runs)])
+
+    def run():
+        xc = np.tile(case.xc0[:, None], (1, runs))
+        for start in range(0, n + pad, C):
+            r = np.tile(refs[:, start : start + C], (1, runs))
+            h = np.tile(hands[:, start : start + C], (1, runs))
+            xs, _ = call(xc, r, h, gains, mu_all)
+            xc = xs.reshape(N_XC, runs, C)[:, :, -1]
+        return xc
+
+    wall, final = _timed(run)
+    return wall, final
+
+
+def compile_time(case: Case) -> float:
+    """Seconds to generate and compile the closed loop from an empty cache."""
+    fn = simulate.closed_loop_chunk(case.man, case.ctl, case.spec)
+    with tempfile.TemporaryDirectory() as tmp:
+        old = os.environ.get("PBSM_CACHE_DIR")
+        os.environ["PBSM_CACHE_DIR"] = tmp
+        try:
+            wall, _ = _timed(lambda: compile.compile_functions([fn], "pbsm_loop_joint"))
+        finally:
+            if old is None:
+                del os.environ["PBSM_CACHE_DIR"]
+            else:
+                os.environ["PBSM_CACHE_DIR"] = old
+    return wall

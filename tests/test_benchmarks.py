@@ -1,0 +1,63 @@
+"""The benchmark peers compute the same closed loop as pbsm (no timing is asserted here)."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks import peers  # noqa: E402
+from pbsm import cli, compile, experiments, params  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def case():
+    man, ctl, exp = params.load_manipulator(), params.load_controllers(), params.load_experiments()
+    return peers.Case(man, ctl, experiments.reference("circle", man, exp), ctl.model_error.vector(1.0))
+
+
+@pytest.mark.parametrize(
+    ("peer", "steps", "tol_m"),
+    [(peers.numpy_loop, 800, 1e-12), (peers.python_control, 200, 1e-12), (peers.scipy_solve_ivp, 100, 1e-6)],
+    ids=["numpy-loop", "python-control", "scipy-solve-ivp"],
+)
+def test_peers_agree_with_pbsm(case, peer, steps, tol_m):
+    _, ref_tips = peers.pbsm_run(case, steps, True)
+    _, tips = peer(case, steps)
+    assert tips.shape == (steps, 2)
+    assert np.max(np.hypot(*(tips - ref_tips).T)) < tol_m
+    assert np.ptp(ref_tips[:, 0]) > 1e-3  # the tip moves
+
+
+def test_vm_equals_compiled(case):
+    _, a = peers.pbsm_run(case, 500, True)
+    _, b = peers.pbsm_run(case, 500, False)
+    assert np.allclose(a, b, atol=1e-12)
+
+
+@pytest.mark.skipif(compile.c_compiler() is None, reason="no C compiler")
+def test_c_loop_ends_where_the_python_loop_does(case, tmp_path):
+    n = 700
+    _, final = peers.c_loop(case, n, tmp_path)
+    tip_after = peers.pbsm_run(case, n + 1, True)[1][n]
+    assert np.hypot(*(case.numpy.tip(final[:12])[0] - tip_after)) < 1e-9
+
+
+def test_batch_runs_are_the_single_runs(case):
+    rng = np.random.default_rng(5)
+    _, final = peers.batched(case, 3, 2000, rng, threads=1)  # a whole number of chunks
+    scales = np.random.default_rng(5).uniform(0.0, 2.0, 3)
+    for b, s in enumerate(scales):
+        single = peers.Case(case.man, case.ctl, case.ref, case.ctl.model_error.vector(s))
+        tip = peers.pbsm_run(single, 2001, True)[1][2000]
+        assert np.hypot(*(case.numpy.tip(final[:12, b])[0] - tip)) < 1e-9
+
+
+def test_bench_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "bench.json"
+    out.write_text("mine")
+    assert cli.main(["bench", "--quick", "--json", str(out)]) == 2
+    assert out.read_text() == "mine"
