@@ -1,6 +1,7 @@
 /* The generated closed-loop step (closed_loop_step_joint) iterated by a pure C loop, no Python.
  *
- *   c_loop INPUT OUTPUT     INPUT: doubles N, xc[20], gains[6], mu[9], then per step ref[8], hand[4]
+ *   c_loop INPUT OUTPUT     INPUT: doubles N, xc[20], gains[6], mu[11], then per step ref[8],
+ *                           hand[4], fault[13]
  *                           OUTPUT: doubles xc after N steps, then the wall time in seconds
  */
 #include <stdio.h>
@@ -11,13 +12,15 @@
 #include "bench_loop.h"
 
 #define NX 20
+#define NMU 11
+#define NSTEP 25 /* ref 8, hand 4, fault 13 */
 
 int main(int argc, char **argv) {
   static const casadi_real *arg[closed_loop_step_joint_SZ_ARG];
   static casadi_real *res[closed_loop_step_joint_SZ_RES];
   static casadi_int iw[closed_loop_step_joint_SZ_IW + 1];
   static casadi_real w[closed_loop_step_joint_SZ_W + 1];
-  double head[1 + NX + 6 + 9], x[NX], x_next[NX], y[32];
+  double head[1 + NX + 6 + NMU], x[NX], x_next[NX], y[32];
   double *steps;
   long n, k;
   struct timespec t0, t1;
@@ -29,19 +32,20 @@ int main(int argc, char **argv) {
   in = fopen(argv[1], "rb");
   if (!in || fread(head, sizeof head, 1, in) != 1) return 1;
   n = (long)head[0];
-  steps = malloc(sizeof(double) * 12 * (size_t)n);
-  if (!steps || fread(steps, sizeof(double) * 12, (size_t)n, in) != (size_t)n) return 1;
+  steps = malloc(sizeof(double) * NSTEP * (size_t)n);
+  if (!steps || fread(steps, sizeof(double) * NSTEP, (size_t)n, in) != (size_t)n) return 1;
   fclose(in);
   memcpy(x, head + 1, sizeof x);
-  arg[3] = head + 1 + NX;
-  arg[4] = head + 1 + NX + 6;
+  arg[4] = head + 1 + NX;
+  arg[5] = head + 1 + NX + 6;
   res[0] = x_next;
   res[1] = y;
   clock_gettime(CLOCK_MONOTONIC, &t0);
   for (k = 0; k < n; k++) {
     arg[0] = x;
-    arg[1] = steps + 12 * k;
-    arg[2] = steps + 12 * k + 8;
+    arg[1] = steps + NSTEP * k;
+    arg[2] = steps + NSTEP * k + 8;
+    arg[3] = steps + NSTEP * k + 12;
     if (closed_loop_step_joint(arg, res, iw, w, 0)) return 1;
     memcpy(x, x_next, sizeof x);
   }

@@ -139,7 +139,8 @@ def c_loop(case: Case, n: int, workdir: Path):
     ]
     subprocess.run(cmd, check=True, capture_output=True)
     head = np.concatenate([[n], case.xc0, case.gains, case.mu])
-    steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T]).T
+    faults = simulate.nominal_faults(case.man, n).T
+    steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
     inp, outp = workdir / "in.bin", workdir / "out.bin"
     np.concatenate([head, steps.ravel()]).astype(np.float64).tofile(inp)
     subprocess.run([str(exe), str(inp), str(outp)], check=True)
@@ -148,35 +149,17 @@ def c_loop(case: Case, n: int, workdir: Path):
 
 
 def batched(case: Case, runs: int, n: int, rng: np.random.Generator, threads: int = 1):
-    """``runs`` closed loops with sampled model errors through one mapped, compiled function.
-
-    Runs whole chunks: ``n`` is rounded up to a multiple of ``pbsm.simulate.CHUNK``; returns the
-    final states (20 x runs).
-    """
-    chunk = simulate.closed_loop_chunk(case.man, case.ctl, case.spec)
-    mode = "thread" if threads > 1 else "serial"
-    fn = chunk.map(runs, mode, threads) if threads > 1 else chunk.map(runs)
-    lib = compile.compile_functions([fn], f"pbsm_batch_{runs}_{mode}")[fn.name()]
-    call = compile.BufferedCall(lib)
+    """``runs`` closed loops with sampled model errors through one mapped, compiled function
+    (:func:`pbsm.simulate.simulate_batch`); returns the wall time and the final states (20 x runs)."""
     scales = rng.uniform(0.0, 2.0, runs)
     mus = np.column_stack([np.array(case.ctl.model_error.vector(s)) for s in scales])
-    C = simulate.CHUNK
-    pad = (-n) % C
-    refs = np.hstack([case.refs[:, :n], np.repeat(case.refs[:, n - 1 : n], pad, axis=1)])
-    hands = np.hstack([case.ref.hand[:n].T, np.zeros((4, pad))])
-    gains = np.tile(np.tile(case.gains[:, None], (1, C)), (1, runs))
-    mu_all = np.hstack([np.tile(mus[:, b : b + 1], (1, C)) for b in range(runs)])
-
-    def run():
-        xc = np.tile(case.xc0[:, None], (1, runs))
-        for start in range(0, n + pad, C):
-            r = np.tile(refs[:, start : start + C], (1, runs))
-            h = np.tile(hands[:, start : start + C], (1, runs))
-            xs, _ = call(xc, r, h, gains, mu_all)
-            xc = xs.reshape(N_XC, runs, C)[:, :, -1]
-        return xc
-
-    wall, final = _timed(run)
+    ref = case.ref
+    short = type(ref)(ref.t[:n], ref.q_d[:n], ref.dq_d[:n], ref.r_d[:n], ref.dr_d[:n], ref.hand[:n], ref.events)
+    simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads)  # compiled once
+    wall, results = _timed(
+        lambda: simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads)
+    )
+    final = np.column_stack([np.concatenate([r.q[-1], r.dq[-1]]) for r in results])
     return wall, final
 
 

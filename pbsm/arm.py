@@ -28,6 +28,8 @@ __all__ = [
     "gravity",
     "gravity_terms",
     "forward_dynamics",
+    "tip_mass_dynamics",
+    "accelerations",
     "inverse_kinematics",
     "elbow_position",
 ]
@@ -137,15 +139,43 @@ def gravity_terms(arm: Arm) -> ca.Function:
     return ca.Function("arm_gravity_terms", [q], [ca.jacobian(_potential_terms(arm, q), q).T], ["q"], ["G"])
 
 
+def _solve2(m, rhs):
+    """``m^{-1} rhs`` for a 2x2 matrix, by the adjugate."""
+    inv_det = 1.0 / (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])
+    return inv_det * ca.vertcat(m[1, 1] * rhs[0] - m[0, 1] * rhs[1], m[0, 0] * rhs[1] - m[1, 0] * rhs[0])
+
+
+def accelerations(arm: Arm, q, dq, tau, payload_kg=0.0):
+    """``ddq`` of the arm (with ``payload_kg`` at the tip) under joint torque ``tau`` (expressions)."""
+    mass, rhs = mass_matrix(arm)(q), tau - coriolis(arm)(q, dq) - gravity(arm)(q)
+    if not (isinstance(payload_kg, float | int) and payload_kg == 0):
+        m_p, c_p, g_p = tip_mass_dynamics(arm)(q, dq)
+        mass, rhs = mass + payload_kg * m_p, rhs - payload_kg * (c_p + g_p)
+    return _solve2(mass, rhs)
+
+
 @functools.lru_cache(maxsize=8)
 def forward_dynamics(arm: Arm) -> ca.Function:
     """``arm_accel(q, dq, tau) -> ddq``: ``M^{-1} (tau - c - g)`` (2x2, by the adjugate)."""
     q, dq, tau = ca.SX.sym("q", 2), ca.SX.sym("dq", 2), ca.SX.sym("tau", 2)
-    rhs = tau - coriolis(arm)(q, dq) - gravity(arm)(q)
-    m = mass_matrix(arm)(q)
-    inv_det = 1.0 / (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])
-    ddq = inv_det * ca.vertcat(m[1, 1] * rhs[0] - m[0, 1] * rhs[1], m[0, 0] * rhs[1] - m[1, 0] * rhs[0])
+    ddq = accelerations(arm, q, dq, tau)
     return ca.Function("arm_accel", [q, dq, tau], [ddq], ["q", "dq", "tau"], ["ddq"])
+
+
+@functools.lru_cache(maxsize=8)
+def tip_mass_dynamics(arm: Arm) -> ca.Function:
+    """``arm_tip_mass(q, dq) -> (M_p, c_p, g_p)``: what 1 kg held at the tip adds to ``M``, ``c``, ``g``.
+
+    Derived like the arm's own terms, from the point mass's energies ``T = |J dq|^2 / 2`` and
+    ``V = g y_tip``; a payload of ``m`` kg adds ``m`` times each.
+    """
+    q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+    tip = forward_kinematics(arm)(q)
+    v = ca.jtimes(tip, q, dq)
+    kin, pot = 0.5 * ca.dot(v, v), arm.gravity_m_s2 * tip[1]
+    mass, _ = ca.hessian(kin, dq)
+    cor = ca.jtimes(ca.mtimes(mass, dq), q, dq) - ca.gradient(kin, q)
+    return ca.Function("arm_tip_mass", [q, dq], [mass, cor, ca.gradient(pot, q)], ["q", "dq"], ["M_p", "c_p", "g_p"])
 
 
 def inverse_kinematics(arm: Arm, r) -> np.ndarray:

@@ -11,7 +11,8 @@ from pathlib import Path
 __all__ = ["main"]
 
 _CONTROLLERS = ("method1", "method2", "pid-cartesian", "pid-joint")
-_EXPERIMENTS = ("circle", "step", "switch", "push")
+_EXPERIMENTS = ("circle", "step", "switch", "push", "fault")
+_FAULTS = ("sensor-glitch", "valve-stuck", "supply-drop", "payload", "restart", "hose-leak")
 _REPRODUCE_MANIFEST = ".pbsm-reproduce"
 
 
@@ -73,13 +74,33 @@ def _metrics_table(rec: dict) -> str:
     return "\n".join(lines)
 
 
+def _load_params(args):
+    from pbsm import params
+
+    return params.load_manipulator(args.model), params.load_controllers(args.controllers), params.load_experiments()
+
+
 def _run(args) -> int:
     from pbsm import experiments
 
     if args.json is not None:
         _refuse_overwrite(args.json, args.force)
+    if (args.experiment == "fault") != (args.fault is not None):
+        raise UsageError(
+            "--fault KIND goes with the fault experiment, and the fault experiment needs it "
+            f"(KIND: {', '.join(_FAULTS)})"
+        )
+    man, ctl, exp = _load_params(args)
     res = experiments.run(
-        args.experiment, args.controller, period_s=args.period, seed=args.seed, model_error=args.model_error
+        args.experiment,
+        args.controller,
+        period_s=args.period,
+        seed=args.seed,
+        model_error=args.model_error,
+        fault=args.fault,
+        man=man,
+        ctl=ctl,
+        exp=exp,
     )
     rec = experiments.report(res)
     print(_metrics_table(rec))
@@ -95,13 +116,13 @@ def _reproduce(args) -> int:
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from pbsm import experiments, params, plots, report
+    from pbsm import experiments, plots, report
 
     out = Path(args.out)
     manifest = out / _REPRODUCE_MANIFEST
     if out.is_dir() and any(out.iterdir()) and not manifest.exists() and not args.force:
         raise UsageError(f"{out} holds files pbsm reproduce did not write; use --force to write there anyway")
-    man, ctl, exp = params.load_manipulator(), params.load_controllers(), params.load_experiments()
+    man, ctl, exp = _load_params(args)
     out.mkdir(parents=True, exist_ok=True)
     written = []
 
@@ -122,6 +143,44 @@ def _reproduce(args) -> int:
     manifest.write_text("\n".join(sorted(written)) + "\n")
     print(f"wrote {len(written)} files to {out}")
     return 0
+
+
+def _sweep(args) -> int:
+    from pbsm import report, sweep
+
+    if args.json is not None:
+        _refuse_overwrite(args.json, args.force)
+    man, ctl, exp = _load_params(args)
+    rec = sweep.model_error_sweep(args.controller, runs=args.runs, seed=args.seed, man=man, ctl=ctl, exp=exp)
+    print(f"model-error sweep, {rec['controller']}: {rec['runs']} runs (seed {rec['seed']})")
+    print(f"  {'experiment':14s} {'metric':20s} {'median':>9s} {'p95':>9s} {'worst':>9s}")
+    for name, ms in rec["experiments"].items():
+        for key, summary in ms.items():
+            vals = " ".join(f"{report.format_value(summary[k]):>9s}" for k in ("median", "p95", "worst"))
+            print(f"  {name:14s} {key:20s} {vals}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(rec, indent=2) + "\n")
+    return 0
+
+
+def _positive_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if not 1 <= value <= 1024:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not allowed; it must be from 1 to 1024")
+        return value
+
+    return parse
+
+
+def _param_files(p) -> None:
+    p.add_argument("--model", type=Path, default=None, help="plant parameter file (default models/manipulator.toml)")
+    p.add_argument(
+        "--controllers", type=Path, default=None, help="controller parameter file (default models/controllers.toml)"
+    )
 
 
 def _bench(args) -> int:
@@ -180,13 +239,25 @@ def _parser() -> _Parser:
         default=1.0,
         help="scale of the controller's model error: 0 perfect, 1 the documented default",
     )
+    p.add_argument("--fault", choices=_FAULTS, default=None, help="the kind of fault (fault experiment only)")
     p.add_argument("--json", type=Path, default=None, help="also write the metrics to this JSON file")
     p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    _param_files(p)
     p.set_defaults(func=_run)
     p = sub.add_parser("reproduce", help="every experiment for every controller: figures, metrics.json, summary.md")
     p.add_argument("--out", default="results", help="output folder (default results)")
     p.add_argument("--force", action="store_true", help="write into a folder that holds other files")
+    _param_files(p)
     p.set_defaults(func=_reproduce)
+    p = sub.add_parser("sweep", help="the model-error study: many runs with sampled model errors")
+    p.add_argument("study", choices=("model-error",))
+    p.add_argument("--controller", required=True, choices=_CONTROLLERS)
+    p.add_argument("--runs", type=_positive_int("runs"), default=32, help="number of sampled runs (default 32)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the sampled errors (default 0)")
+    p.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    _param_files(p)
+    p.set_defaults(func=_sweep)
     p = sub.add_parser("bench", help="time the compiled closed loop against python-control, SciPy, NumPy and C")
     p.add_argument("--quick", action="store_true", help="shorter simulated time for the slow implementations")
     p.add_argument("--json", type=Path, default=None, help="also write the timings to this JSON file")

@@ -34,7 +34,7 @@ __all__ = [
     "controller_output",
 ]
 
-N_MODEL_ERROR = 9  # [s_1..s_4, d_1, d_2, e_1..e_3]
+N_MODEL_ERROR = 11  # [s_1..s_4, d_1, d_2, e_1..e_3] of the controller's model, then the regulators' [offset, tau]
 
 
 @dataclass(frozen=True)

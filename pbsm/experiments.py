@@ -13,14 +13,14 @@ import math
 
 import numpy as np
 
-from pbsm import metrics, trajectories
+from pbsm import faults, metrics, trajectories
 from pbsm.controllers import CONTROLLERS, controller_gains
 from pbsm.params import Controllers, Experiments, Manipulator, load_controllers, load_experiments, load_manipulator
 from pbsm.simulate import Result, simulate
 
 __all__ = ["EXPERIMENTS", "reference", "run", "compute_metrics", "report", "runs_of_the_paper", "run_all"]
 
-EXPERIMENTS = ("circle", "step", "switch", "push")
+EXPERIMENTS = ("circle", "step", "switch", "push")  # the paper's; run() also takes "fault"
 
 
 def _check_choice(kind: str, value: str, allowed) -> None:
@@ -29,13 +29,25 @@ def _check_choice(kind: str, value: str, allowed) -> None:
 
 
 def reference(
-    experiment: str, man: Manipulator, exp: Experiments, period_s: float | None = None, seed: int = 0
+    experiment: str,
+    man: Manipulator,
+    exp: Experiments,
+    period_s: float | None = None,
+    seed: int = 0,
+    fault: str | None = None,
 ) -> trajectories.Reference:
-    """The sampled reference of an experiment; ``period_s`` only for ``circle``; ``seed`` for ``push``."""
-    _check_choice("experiment", experiment, EXPERIMENTS)
+    """The sampled reference of an experiment; ``period_s`` only for ``circle``; ``seed`` for ``push``;
+    ``fault`` (a kind of :data:`pbsm.faults.FAULTS`) for ``fault``."""
+    _check_choice("experiment", experiment, (*EXPERIMENTS, "fault"))
+    if (experiment == "fault") != (fault is not None):
+        raise ValueError("a fault kind goes with the fault experiment, and the fault experiment needs one")
+    if experiment == "fault":
+        _check_choice("fault", fault, faults.FAULTS)
     if period_s is not None and experiment != "circle":
         raise ValueError(f"a period ({period_s!r} s) applies to the circle experiment only, not to {experiment!r}")
     T = man.sampling.period_s
+    if experiment == "fault":
+        return faults.fault_reference(fault, man, exp)
     if experiment == "circle":
         return trajectories.circle(man.arm, exp.circle, exp.circle.period_slow_s if period_s is None else period_s, T)
     if experiment == "step":
@@ -53,6 +65,7 @@ def run(
     seed: int = 0,
     model_error: float = 1.0,
     gain_scale: float = 1.0,
+    fault: str | None = None,
     man: Manipulator | None = None,
     ctl: Controllers | None = None,
     exp: Experiments | None = None,
@@ -62,12 +75,13 @@ def run(
 
     Parameters
     ----------
-    experiment : ``circle``, ``step``, ``switch`` or ``push``.
+    experiment : ``circle``, ``step``, ``switch``, ``push`` or ``fault``.
     controller : ``method1``, ``method2``, ``pid-cartesian`` or ``pid-joint``.
     period_s : circle period (default the slow one, 10 s).
     seed : seeds the push positions.
     model_error : scales the documented mismatch of the controller's model (0: perfect model).
     gain_scale : multiplies Kp, Ki, Kd (the low-gain PID of the paper's remark).
+    fault : the kind of fault, with ``experiment = "fault"`` (see :mod:`pbsm.faults`).
     """
     _check_choice("controller", controller, CONTROLLERS)
     if not (isinstance(seed, int | np.integer) and seed >= 0):
@@ -77,7 +91,7 @@ def run(
     man = man if man is not None else load_manipulator()
     ctl = ctl if ctl is not None else load_controllers()
     exp = exp if exp is not None else load_experiments()
-    ref = reference(experiment, man, exp, period_s, seed)
+    ref = reference(experiment, man, exp, period_s, seed, fault)
     spec = CONTROLLERS[controller]
     gains = controller_gains(spec, ctl, man.sampling.period_s, gain_scale)
     mu = ctl.model_error.vector(model_error)
@@ -89,6 +103,7 @@ def run(
         "model_error": float(model_error),
         "period_s": period_s,
         "gain_scale": float(gain_scale),
+        "fault": fault,
     }
     return simulate(man, ctl, spec, ref, gains, mu, compiled=compiled, meta=meta)
 
@@ -113,8 +128,11 @@ def compute_metrics(res: Result, exp: Experiments | None = None) -> dict:
         )
     elif name == "switch":
         out.update(metrics.switch_metrics(res, exp.switch.switch_time_s))
-    else:
+    elif name == "push":
         out.update(metrics.push_metrics(res, res.events, [exp.push.target_x_m, exp.push.target_y_m]))
+    else:
+        start, end = faults.fault_window(res.meta["fault"], exp)
+        out.update(metrics.fault_metrics(res, start, end, exp.faults.settle_s))
     return out
 
 
@@ -128,6 +146,8 @@ def report(res: Result, exp: Experiments | None = None) -> dict:
     }
     if res.meta.get("period_s") is not None:
         rec["period_s"] = res.meta["period_s"]
+    if res.meta.get("fault") is not None:
+        rec["fault"] = res.meta["fault"]
     if res.meta.get("gain_scale", 1.0) != 1.0:
         rec["gain_scale"] = res.meta["gain_scale"]
     rec["metrics"] = compute_metrics(res, exp)

@@ -15,6 +15,7 @@ __all__ = [
     "step_metrics",
     "switch_metrics",
     "push_metrics",
+    "fault_metrics",
 ]
 
 
@@ -48,6 +49,7 @@ def relative_drift(values, scale: float) -> np.ndarray:
 # --------------------------------------------------------------------------- experiment metrics
 # Thresholds named in the public metric definitions (design: transition / recovery "within 5 mm").
 TIP_BAND_M = 0.005
+STILL_SPEED_M_S = 0.005  # "still": tip slower than 5 mm/s
 STEP_SETTLING_BAND = 0.02  # 2 % of the step
 RISE_LOW, RISE_HIGH = 0.1, 0.9
 
@@ -118,4 +120,20 @@ def push_metrics(res, releases, target) -> dict:
         "peak_tip_speed_after_release_m_s": float(max(speeds)),
         "overshoot_mm": 1e3 * float(max(overs)),
         "recovery_time_s": _finite_or_none(max(recov)),
+    }
+
+
+def fault_metrics(res, start: float, end: float, settle_s: float) -> dict:
+    """After a fault: recovered (within 5 mm of the reference and still for the last ``settle_s``),
+    the recovery time from the fault's end, and the peak tip speed from its start."""
+    err = res.tip_error
+    speed = np.hypot(*res.dr.T)
+    last = res.t >= res.t[-1] - settle_s
+    recovered = bool(np.all(err[last] <= TIP_BAND_M) and np.all(speed[last] <= STILL_SPEED_M_S))
+    after = res.t >= end
+    return {
+        "recovered": recovered,
+        "recovery_time_s": _finite_or_none(settling_time(res.t[after] - end, err[after], 0.0, TIP_BAND_M)),
+        "peak_tip_speed_m_s": float(speed[res.t >= start].max()),
+        "max_error_mm": 1e3 * float(err[res.t >= start].max()),
     }

@@ -41,11 +41,13 @@ __all__ = [
     "Estimation",
     "PIDBaseline",
     "ModelError",
+    "SweepDistribution",
     "Controllers",
     "Circle",
     "Step",
     "Switch",
     "Push",
+    "FaultSet",
     "Experiments",
     "load_manipulator",
     "load_controllers",
@@ -228,8 +230,10 @@ class ModelError:
 
     The controller's torque functions are ``(1 + s_i) m_i(q_j + d_j)`` (scale and shape errors) and
     its gravity torque weighs the three first-moment terms of the potential energy (link 1, link 2's
-    mass at the elbow, link 2's own moment) by ``1 + e_k``.  ``--model-error X`` multiplies every
-    error by ``X``; 0 gives the controller the plant's exact model.
+    mass at the elbow, link 2's own moment) by ``1 + e_k``.  The regulators, which the controller
+    does not model, deliver their set point plus ``pressure_offset_bar`` with a time constant off by
+    the relative ``regulator_time_constant``.  ``--model-error X`` multiplies every error by ``X``;
+    0 gives the controller the plant's exact model.
     """
 
     torque_scale_muscle1: float = _q("1", -0.9, 10.0)
@@ -241,14 +245,32 @@ class ModelError:
     gravity_link1: float = _q("1", -0.9, 10.0)
     gravity_link2_elbow: float = _q("1", -0.9, 10.0)
     gravity_link2_moment: float = _q("1", -0.9, 10.0)
+    pressure_offset_bar: float = _q("bar", -1.0, 1.0)
+    regulator_time_constant: float = _q("1", -0.9, 10.0)
 
     def vector(self, scale: float = 1.0) -> list[float]:
-        """``[s_1..s_4, d_1, d_2 (rad), e_1..e_3]`` times ``scale`` (the ``--model-error`` value)."""
+        """``[s_1..s_4, d_1, d_2 (rad), e_1..e_3, offset (bar), tau error]`` times ``scale``."""
         if not math.isfinite(scale):
             raise ValueError(f"model error {scale!r} is not allowed; it must be a finite number")
         raw = [getattr(self, f.name) for f in dataclasses.fields(self)]
         raw[4], raw[5] = math.radians(raw[4]), math.radians(raw[5])
         return [scale * v for v in raw]
+
+
+@dataclass(frozen=True)
+class SweepDistribution:
+    """How the model-error sweep samples the controller's model and the regulators, per run.
+
+    Torque-function scale errors, gravity first-moment errors and the regulators' pressure offset
+    are normal with these standard deviations; the torque-function shift is normal per joint; the
+    regulators' time-constant error is uniform in ``[-range, +range]``.
+    """
+
+    torque_scale_sd: float = _q("1", 0.0, 1.0)
+    torque_shift_sd_deg: float = _q("deg", 0.0, 20.0)
+    gravity_sd: float = _q("1", 0.0, 1.0)
+    pressure_offset_sd_bar: float = _q("bar", 0.0, 0.5)
+    regulator_time_constant_range: float = _q("1", 0.0, 0.9)
 
 
 @dataclass(frozen=True)
@@ -261,6 +283,7 @@ class Controllers:
     estimation: Estimation
     pid: PIDBaseline
     model_error: ModelError
+    sweep: SweepDistribution
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
 
 
@@ -318,6 +341,26 @@ class Push:
 
 
 @dataclass(frozen=True)
+class FaultSet:
+    """Faults of the robustness study: the arm holds the push target, the fault strikes at ``onset_s``."""
+
+    onset_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    observe_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    glitch_deg: float = _q("deg", -180.0, 180.0)
+    stuck_muscle: int = _q("1", 1, 4)
+    stuck_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    supply_factor: float = _q("1", 0.0, 1.0, lo_open=True)
+    supply_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    payload_kg: float = _q("kg", 0.0, 10.0, lo_open=True)
+    payload_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    restart_off_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    leak_muscle: int = _q("1", 1, 4)
+    leak_rate_1_s: float = _q("1/s", 0.0, 1000.0, lo_open=True)
+    leak_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    settle_s: float = _q("s", 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True)
 class Experiments:
     """The paper's experiments as data (``models/experiments.toml``)."""
 
@@ -325,6 +368,7 @@ class Experiments:
     step: Step
     switch: Switch
     push: Push
+    faults: FaultSet
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -23,7 +24,20 @@ from pbsm import actuation, arm, pneumatics
 from pbsm.params import Joint, Manipulator
 from pbsm.smoothing import soft_sign
 
-__all__ = ["N_STATES", "Q", "DQ", "P", "Z", "plant_ode", "rk4_step", "plant_step", "initial_state", "rollout"]
+__all__ = [
+    "N_STATES",
+    "Q",
+    "DQ",
+    "P",
+    "Z",
+    "Faults",
+    "ode_expression",
+    "plant_ode",
+    "rk4_step",
+    "plant_step",
+    "initial_state",
+    "rollout",
+]
 
 N_STATES = 12
 Q, DQ, P, Z = slice(0, 2), slice(2, 4), slice(4, 8), slice(8, 12)
@@ -43,17 +57,37 @@ def _joint_torque_passive(joint: Joint, q, dq, friction: bool, end_stops: bool):
     return tau
 
 
-@functools.lru_cache(maxsize=16)
-def plant_ode(
-    man: Manipulator, actuation_on: bool = True, friction: bool = True, end_stops: bool = True
-) -> ca.Function:
-    """``plant_ode(x, p_ref, f_tip) -> xdot``, the continuous plant.
+@dataclass(frozen=True)
+class Faults:
+    """What may be wrong with the plant during a run (expressions or numbers; defaults: nothing).
 
-    ``actuation_on=False`` removes the muscle torque, ``friction=False`` the joint friction, the
-    end-stop damping and the hysteresis, and ``end_stops=False`` the stops: with all three off the
-    arm is the bare Lagrangian system, whose energy the RK4 step must conserve.
+    ``pressure_offset_bar`` and ``regulator_time_scale`` describe regulators off their data sheet
+    (all four alike); ``valve_open`` (4; 0 = stuck shut), ``supply_max_bar`` (a drop of the supply)
+    and ``leak_rate`` (4, 1/s, to atmosphere) a failing pneumatic side; ``payload_kg`` a mass
+    held at the tip.
     """
-    x, p_ref, f_tip = ca.SX.sym("x", N_STATES), ca.SX.sym("p_ref", 4), ca.SX.sym("f_tip", 2)
+
+    pressure_offset_bar: object = 0.0
+    regulator_time_scale: object = 1.0
+    valve_open: tuple = (1.0, 1.0, 1.0, 1.0)
+    supply_max_bar: object = None
+    leak_rate: tuple = (0.0, 0.0, 0.0, 0.0)
+    payload_kg: object = 0.0
+
+
+def ode_expression(
+    man: Manipulator,
+    x,
+    p_ref,
+    f_tip,
+    *,
+    actuation_on: bool = True,
+    friction: bool = True,
+    end_stops: bool = True,
+    faults: Faults | None = None,
+):
+    """``dx/dt`` of the plant as a CasADi expression (see :func:`plant_ode`)."""
+    faults = faults if faults is not None else Faults()
     q, dq, p, z = x[Q], x[DQ], x[P], x[Z]
     a = man.arm
     groups = [man.muscles_joint1, man.muscles_joint1, man.muscles_joint2, man.muscles_joint2]
@@ -71,13 +105,40 @@ def plant_ode(
         factor = pneumatics.hysteresis_factor(mg, z[i]) if friction else 1.0
         if actuation_on:
             tau[j] += p[i] * m[i] * factor
-        dp.append(pneumatics.regulator_rate(man.pneumatics, p[i], p_ref[i], vol[i], vol_rate[i]))
+        rate = pneumatics.regulator_rate(
+            man.pneumatics,
+            p[i],
+            p_ref[i],
+            vol[i],
+            vol_rate[i],
+            offset_bar=faults.pressure_offset_bar,
+            time_scale=faults.regulator_time_scale,
+            valve_open=faults.valve_open[i],
+            max_bar=faults.supply_max_bar,
+            leak_rate=faults.leak_rate[i],
+        )
+        dp.append(rate)
         dz.append(pneumatics.hysteresis_rate(mg, z[i], eps_rate) if friction else ca.SX(0.0))
     for j, joint in enumerate((a.joint1, a.joint2)):
         tau[j] += _joint_torque_passive(joint, q[j], dq[j], friction, end_stops)
     tau += ca.mtimes(arm.jacobian(a)(q).T, f_tip)
-    ddq = arm.forward_dynamics(a)(q, dq, tau)
-    xdot = ca.vertcat(dq, ddq, *dp, *dz)
+    ddq = arm.accelerations(a, q, dq, tau, faults.payload_kg)
+    return ca.vertcat(dq, ddq, *dp, *dz)
+
+
+@functools.lru_cache(maxsize=16)
+def plant_ode(
+    man: Manipulator, actuation_on: bool = True, friction: bool = True, end_stops: bool = True
+) -> ca.Function:
+    """``plant_ode(x, p_ref, f_tip) -> xdot``, the continuous plant.
+
+    ``actuation_on=False`` removes the muscle torque, ``friction=False`` the joint friction, the
+    end-stop damping and the hysteresis, and ``end_stops=False`` the stops: with all three off the
+    arm is the bare Lagrangian system, whose energy the RK4 step must conserve.
+    """
+    x, p_ref, f_tip = ca.SX.sym("x", N_STATES), ca.SX.sym("p_ref", 4), ca.SX.sym("f_tip", 2)
+    flags = {"actuation_on": actuation_on, "friction": friction, "end_stops": end_stops}
+    xdot = ode_expression(man, x, p_ref, f_tip, **flags)
     return ca.Function("plant_ode", [x, p_ref, f_tip], [xdot], ["x", "p_ref", "f_tip"], ["xdot"])
 
 

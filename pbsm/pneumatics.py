@@ -27,9 +27,13 @@ from pbsm.smoothing import soft_sign
 __all__ = ["set_point", "regulator_rate", "regulator_ode", "hysteresis_rate", "hysteresis_factor"]
 
 
-def set_point(pn: Pneumatics, p_ref):
-    """The regulator's set point: ``p_ref`` clipped to the valve range (bar)."""
-    return ca.fmin(ca.fmax(p_ref, pn.min_pressure_bar), pn.max_pressure_bar)
+def set_point(pn: Pneumatics, p_ref, max_bar=None):
+    """The regulator's set point: ``p_ref`` clipped to the valve range (bar).
+
+    ``max_bar`` lowers the top of the range (a drop of the supply pressure).
+    """
+    top = pn.max_pressure_bar if max_bar is None else ca.fmin(max_bar, pn.max_pressure_bar)
+    return ca.fmin(ca.fmax(p_ref, pn.min_pressure_bar), top)
 
 
 def _deadband(pn: Pneumatics, err):
@@ -37,15 +41,32 @@ def _deadband(pn: Pneumatics, err):
     return err - d * soft_sign(err * (1.0 / d)) if d > 0 else err
 
 
-def regulator_rate(pn: Pneumatics, p, p_ref, volume, volume_rate):
+def regulator_rate(
+    pn: Pneumatics,
+    p,
+    p_ref,
+    volume,
+    volume_rate,
+    *,
+    offset_bar=0.0,
+    time_scale=1.0,
+    valve_open=1.0,
+    max_bar=None,
+    leak_rate=0.0,
+):
     """``dp/dt`` (bar/s) of one muscle's gauge pressure ``p`` with set point ``p_ref`` (bar).
 
     ``volume`` (m^3) and ``volume_rate`` (m^3/s) are the muscle's enclosed volume and its rate.
+    The keywords describe a regulator that is off its data sheet or failing: a calibration
+    ``offset_bar`` on what it delivers, its time constant times ``time_scale``, ``valve_open = 0``
+    for a valve stuck shut, ``max_bar`` for a drop of the supply, and a leak to atmosphere at
+    ``leak_rate`` (1/s).  The defaults are the nominal regulator.
     """
-    err = _deadband(pn, set_point(pn, p_ref) - p)
+    err = _deadband(pn, set_point(pn, p_ref + offset_bar, max_bar) - p)
     slew = pn.slew_limit_bar_s
-    valve = slew * soft_sign(err * (1.0 / (pn.time_constant_s * slew)))
-    return valve - pn.polytropic_index * (p + pn.atmospheric_pressure_bar) * volume_rate / volume
+    valve = slew * soft_sign(err * (1.0 / (pn.time_constant_s * slew)) / time_scale)
+    compression = pn.polytropic_index * (p + pn.atmospheric_pressure_bar) * volume_rate / volume
+    return valve_open * valve - compression - leak_rate * p
 
 
 def regulator_ode(pn: Pneumatics, volume_m3: float) -> ca.Function:

@@ -6,13 +6,21 @@ __all__ = ["run_label", "format_value", "summary_markdown"]
 
 
 def run_label(rec: dict) -> str:
-    """``circle (10 s)``, ``step``, ...: the experiment of a record, with its period if any."""
-    return rec["experiment"] + (f" ({rec['period_s']:g} s)" if rec.get("period_s") is not None else "")
+    """``circle (10 s)``, ``step``, ``fault (restart)``: the experiment of a record, with its period or fault."""
+    if rec.get("period_s") is not None:
+        return f"{rec['experiment']} ({rec['period_s']:g} s)"
+    if rec.get("fault") is not None:
+        return f"{rec['experiment']} ({rec['fault']})"
+    return rec["experiment"]
 
 
 def format_value(value) -> str:
-    """A metric for a table: four significant digits, ``never`` for a time never reached."""
-    return "never" if value is None else f"{value:.4g}"
+    """A metric for a table: four significant digits, ``never`` for a time never reached, yes/no."""
+    if value is None:
+        return "never"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return f"{value:.4g}"
 
 
 def summary_markdown(records: list[dict], title: str = "Metrics of every experiment and controller") -> str:

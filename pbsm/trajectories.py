@@ -30,6 +30,8 @@ class Reference:
     dr_d: np.ndarray  # (N, 2) m/s
     hand: np.ndarray  # (N, 4): grip x, grip y (m), stiffness (N/m), damping (N s/m)
     events: tuple = ()  # times of note: the step switches, the trajectory switch, the releases
+    fault: np.ndarray | None = None  # (N, 13) fault inputs (pbsm.simulate.nominal_faults if None)
+    x0: np.ndarray | None = None  # initial plant state, if not at rest on q_d[0]
 
     def __len__(self) -> int:
         return self.t.size

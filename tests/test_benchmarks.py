@@ -46,14 +46,15 @@ def test_c_loop_ends_where_the_python_loop_does(case, tmp_path):
     assert np.hypot(*(case.numpy.tip(final[:12])[0] - tip_after)) < 1e-9
 
 
-def test_batch_runs_are_the_single_runs(case):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_batch_runs_are_the_single_runs(case, threads):
     rng = np.random.default_rng(5)
-    _, final = peers.batched(case, 3, 2000, rng, threads=1)  # a whole number of chunks
+    _, final = peers.batched(case, 3, 1500, rng, threads=threads)
     scales = np.random.default_rng(5).uniform(0.0, 2.0, 3)
     for b, s in enumerate(scales):
         single = peers.Case(case.man, case.ctl, case.ref, case.ctl.model_error.vector(s))
-        tip = peers.pbsm_run(single, 2001, True)[1][2000]
-        assert np.hypot(*(case.numpy.tip(final[:12, b])[0] - tip)) < 1e-9
+        tip = peers.pbsm_run(single, 1500, True)[1][1499]
+        assert np.hypot(*(case.numpy.tip(final[:, b])[0] - tip)) < 1e-9
 
 
 def test_bench_refuses_to_overwrite(tmp_path):
