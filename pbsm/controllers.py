@@ -80,6 +80,23 @@ def model_gravity(man: Manipulator, q, mu):
     return ca.mtimes(arm.gravity_terms(man.arm)(q), 1 + mu[6:9])
 
 
+def gravity_compensation_error(man: Manipulator, ctl: Controllers) -> ca.Function:
+    """``gc_delta_p_error(q, mu) -> dp``: the static Delta-p the controller gets wrong at pose ``q``.
+
+    The Delta-p that would hold the plant still at ``q`` minus the Delta-p_gc of eq. (16) computed
+    with the controller's model, with the regulators' pressure offset ``mu[9]`` counted in (it adds
+    ``offset (m_a + m_b)`` of torque).  Method 2 can correct at most its limit Delta-p_lm of it.
+    """
+    q, mu = ca.SX.sym("q", 2), ca.SX.sym("mu", N_MODEL_ERROR)
+    p_m, guard = ctl.delta_p.mean_pressure_bar, ctl.delta_p.min_torque_gain_N_m_bar
+    m_true = actuation.torque_functions(man)(q)
+    g_true = arm.gravity(man.arm)(q)
+    offset_torque = ca.vertcat(mu[9] * (m_true[0] + m_true[1]), mu[9] * (m_true[2] + m_true[3]))
+    true_dp = actuation.delta_p_from_m(m_true, g_true - offset_torque, p_m, guard)
+    model_dp = actuation.delta_p_from_m(model_torque_functions(man, q, mu), model_gravity(man, q, mu), p_m, guard)
+    return ca.Function("gc_delta_p_error", [q, mu], [true_dp - model_dp], ["q", "mu"], ["dp"])
+
+
 def controller_output(spec: ControllerSpec, man: Manipulator, ctl: Controllers, q_m, dq_m, ref, a1, a2, gains, mu):
     """One sample of a controller.
 
