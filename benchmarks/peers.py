@@ -46,8 +46,7 @@ def _timed(fn):
 
 def pbsm_run(case: Case, n: int, compiled: bool):
     """The project's closed loop (``pbsm.simulate``): compiled C or the CasADi VM."""
-    ref = case.ref
-    short = type(ref)(ref.t[:n], ref.q_d[:n], ref.dq_d[:n], ref.r_d[:n], ref.dr_d[:n], ref.hand[:n], ref.events)
+    short = case.ref.head(n)
     wall, res = _timed(lambda: simulate.simulate(case.man, case.ctl, case.spec, short, case.gains, case.mu, compiled))
     return wall, res.r
 
@@ -153,8 +152,7 @@ def batched(case: Case, runs: int, n: int, rng: np.random.Generator, threads: in
     (:func:`pbsm.simulate.simulate_batch`); returns the wall time and the final states (20 x runs)."""
     scales = rng.uniform(0.0, 2.0, runs)
     mus = np.column_stack([np.array(case.ctl.model_error.vector(s)) for s in scales])
-    ref = case.ref
-    short = type(ref)(ref.t[:n], ref.q_d[:n], ref.dq_d[:n], ref.r_d[:n], ref.dr_d[:n], ref.hand[:n], ref.events)
+    short = case.ref.head(n)
     simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads)  # compiled once
     wall, results = _timed(
         lambda: simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads)

@@ -36,6 +36,21 @@ class Reference:
     def __len__(self) -> int:
         return self.t.size
 
+    def head(self, n: int) -> Reference:
+        """The first ``n`` samples."""
+        fault = None if self.fault is None else self.fault[:n]
+        return Reference(
+            self.t[:n],
+            self.q_d[:n],
+            self.dq_d[:n],
+            self.r_d[:n],
+            self.dr_d[:n],
+            self.hand[:n],
+            self.events,
+            fault,
+            self.x0,
+        )
+
     def stacked(self) -> np.ndarray:
         """``(8, N)``: ``[q_d, dq_d, r_d, dr_d]`` as the closed loop takes them."""
         return np.vstack([self.q_d.T, self.dq_d.T, self.r_d.T, self.dr_d.T])

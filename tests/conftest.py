@@ -1,5 +1,8 @@
 """Shared fixtures: the default parameter sets and a seeded random generator."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -24,3 +27,16 @@ def exp():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20070410)
+
+
+def run_pbsm(*args):
+    """The ``pbsm`` command in a subprocess (exit status and stderr as a user sees them)."""
+    return subprocess.run([sys.executable, "-m", "pbsm.cli", *args], capture_output=True, text=True)
+
+
+def assert_one_line_error(proc, needle):
+    """Exit status 2, one line on stderr containing ``needle``, no traceback."""
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr

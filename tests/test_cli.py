@@ -1,15 +1,9 @@
 """The ``pbsm`` command line: bad input is one line and exit status 2."""
 
-import subprocess
-import sys
-
 import pytest
+from conftest import assert_one_line_error, run_pbsm
 
 from pbsm import cli
-
-
-def _run(*args):
-    return subprocess.run([sys.executable, "-m", "pbsm.cli", *args], capture_output=True, text=True)
 
 
 @pytest.mark.parametrize(
@@ -21,11 +15,7 @@ def _run(*args):
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args, needle):
-    proc = _run(*args)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert_one_line_error(run_pbsm(*args), needle)
 
 
 def test_codegen_into_a_foreign_folder_is_refused(tmp_path, capsys):

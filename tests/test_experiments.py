@@ -2,11 +2,10 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import assert_one_line_error, run_pbsm
 
 from pbsm import arm, cli, experiments, metrics, trajectories
 
@@ -100,10 +99,6 @@ def test_bad_experiment_arguments(call, needle):
         call()
 
 
-def _pbsm(*args):
-    return subprocess.run([sys.executable, "-m", "pbsm.cli", *args], capture_output=True, text=True)
-
-
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -118,10 +113,7 @@ def _pbsm(*args):
     ],
 )
 def test_cli_run_refuses_bad_input(args, needle):
-    proc = _pbsm(*args)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert_one_line_error(run_pbsm(*args), needle)
 
 
 def test_cli_run_writes_json_and_keeps_existing_files(tmp_path, capsys):

@@ -3,11 +3,10 @@
 import json
 import math
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import assert_one_line_error, run_pbsm
 
 from pbsm import arm, cli, codegen, experiments, faults, params, simulate, sweep
 
@@ -126,10 +125,6 @@ def test_batch_equals_single_runs(man, ctl, exp):
         simulate.simulate_batch(man, ctl, spec, ref, g, mus, threads=0)
 
 
-def _pbsm(*args):
-    return subprocess.run([sys.executable, "-m", "pbsm.cli", *args], capture_output=True, text=True)
-
-
 @pytest.fixture
 def bad_files(tmp_path):
     good = params.MODELS_DIR / "manipulator.toml"
@@ -163,7 +158,7 @@ def bad_files(tmp_path):
 )
 def test_bad_model_file_is_one_line_naming_file_and_key(bad_files, tmp_path, case, command):
     args = [str(tmp_path / "out") if a == "OUT" else a for a in command] + ["--model", str(bad_files[case])]
-    proc = _pbsm(*args)
+    proc = run_pbsm(*args)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad_files[case]) in lines[0] and "Traceback" not in proc.stderr
@@ -176,7 +171,7 @@ def test_bad_controllers_file(tmp_path):
     bad.write_text(
         (params.MODELS_DIR / "controllers.toml").read_text().replace("kp = { value = 2.0,", "kp = { value = -2.0,")
     )
-    proc = _pbsm("run", "step", "--controller", "method2", "--controllers", str(bad))
+    proc = run_pbsm("run", "step", "--controller", "method2", "--controllers", str(bad))
     assert (
         proc.returncode == 2 and "method2.kp: value -2.0" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     )
@@ -196,10 +191,7 @@ def test_bad_controllers_file(tmp_path):
     ],
 )
 def test_cli_refuses_bad_fault_and_sweep_input(args, needle):
-    proc = _pbsm(*args)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert_one_line_error(run_pbsm(*args), needle)
 
 
 def test_cli_sweep_and_fault_json(tmp_path, capsys):

@@ -1,6 +1,5 @@
 """The closed loop: compiled = VM, deterministic, converged sub-steps, sensor and valve models."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -11,16 +10,7 @@ from pbsm.controllers import CONTROLLERS
 
 
 def test_compiled_loop_equals_the_vm(man, ctl, exp):
-    ref = trajectories.step(man.arm, exp.step, man.sampling.period_s)
-    ref = dataclasses.replace(
-        ref,
-        t=ref.t[:2000],
-        q_d=ref.q_d[:2000],
-        dq_d=ref.dq_d[:2000],
-        r_d=ref.r_d[:2000],
-        dr_d=ref.dr_d[:2000],
-        hand=ref.hand[:2000],
-    )
+    ref = trajectories.step(man.arm, exp.step, man.sampling.period_s).head(2000)
     spec = CONTROLLERS["method1"]
     gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
     mu = ctl.model_error.vector(1.0)
