@@ -51,8 +51,8 @@ def pbsm_run(case: Case, n: int, compiled: bool):
     return wall, res.r
 
 
-def numpy_loop(case: Case, n: int):
-    """A plain fixed-step loop: the NumPy controller, then the NumPy RK4 plant step."""
+def _sample_loop(case: Case, n: int, advance):
+    """The loop a user writes: read the tip, run the NumPy controller, ``advance`` the plant one period."""
     nm, refs, hand = case.numpy, case.refs, case.ref.hand
 
     def run():
@@ -61,27 +61,25 @@ def numpy_loop(case: Case, n: int):
         for k in range(n):
             tips[k] = nm.tip(x)[0]
             c, p_ref = nm.controller(c, x, refs[:, k])
-            x = nm.step(x, p_ref, hand[k])
+            x = advance(x, p_ref, hand[k])
         return tips
 
     return _timed(run)
+
+
+def numpy_loop(case: Case, n: int):
+    """A plain fixed-step loop: the NumPy controller, then the NumPy RK4 plant step."""
+    return _sample_loop(case, n, case.numpy.step)
 
 
 def scipy_solve_ivp(case: Case, n: int):
     """The NumPy plant right-hand side integrated by ``solve_ivp`` (RK45) between controller samples."""
-    nm, refs, hand, T = case.numpy, case.refs, case.ref.hand, case.man.sampling.period_s
+    T, ode = case.man.sampling.period_s, case.numpy.ode_t
 
-    def run():
-        x, c = case.xc0[:12].copy(), case.xc0[12:].copy()
-        tips = np.empty((n, 2))
-        for k in range(n):
-            tips[k] = nm.tip(x)[0]
-            c, p_ref = nm.controller(c, x, refs[:, k])
-            sol = solve_ivp(nm.ode_t, (0.0, T), x, args=(p_ref, hand[k]), rtol=1e-8, atol=1e-10)
-            x = sol.y[:, -1]
-        return tips
+    def advance(x, p_ref, hand):
+        return solve_ivp(ode, (0.0, T), x, args=(p_ref, hand), rtol=1e-8, atol=1e-10).y[:, -1]
 
-    return _timed(run)
+    return _sample_loop(case, n, advance)
 
 
 def python_control(case: Case, n: int):

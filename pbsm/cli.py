@@ -176,6 +176,11 @@ def _positive_int(name: str):
     return parse
 
 
+def _json_file(p, what: str) -> None:
+    p.add_argument("--json", type=Path, default=None, help=f"also write the {what} to this JSON file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+
+
 def _param_files(p) -> None:
     p.add_argument("--model", type=Path, default=None, help="plant parameter file (default models/manipulator.toml)")
     p.add_argument(
@@ -240,8 +245,7 @@ def _parser() -> _Parser:
         help="scale of the controller's model error: 0 perfect, 1 the documented default",
     )
     p.add_argument("--fault", choices=_FAULTS, default=None, help="the kind of fault (fault experiment only)")
-    p.add_argument("--json", type=Path, default=None, help="also write the metrics to this JSON file")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    _json_file(p, "metrics")
     _param_files(p)
     p.set_defaults(func=_run)
     p = sub.add_parser("reproduce", help="every experiment for every controller: figures, metrics.json, summary.md")
@@ -254,14 +258,12 @@ def _parser() -> _Parser:
     p.add_argument("--controller", required=True, choices=_CONTROLLERS)
     p.add_argument("--runs", type=_positive_int("runs"), default=32, help="number of sampled runs (default 32)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the sampled errors (default 0)")
-    p.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    _json_file(p, "results")
     _param_files(p)
     p.set_defaults(func=_sweep)
     p = sub.add_parser("bench", help="time the compiled closed loop against python-control, SciPy, NumPy and C")
     p.add_argument("--quick", action="store_true", help="shorter simulated time for the slow implementations")
-    p.add_argument("--json", type=Path, default=None, help="also write the timings to this JSON file")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    _json_file(p, "timings")
     p.set_defaults(func=_bench)
     return parser
 
