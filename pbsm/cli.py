@@ -273,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileExistsError) as err:
+    except (ValueError, OSError) as err:  # bad values, bad files and paths (FileExistsError included)
         print(f"pbsm: error: {err}", file=sys.stderr)
         return 2
 

@@ -51,3 +51,15 @@ def test_reproduce_writes_every_figure_and_the_metrics(tmp_path):
     }
     assert "| rms_error_mm |" in (out / "summary.md").read_text()
     assert cli.main(["reproduce", "--out", str(out)]) == 0  # its own folder may be rewritten
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", "step", "--controller", "method2", "--json", "/nonexistent-dir/m.json"],
+        ["codegen", "--out", "/proc/version/generated"],
+    ],
+    ids=["json-in-missing-folder", "codegen-into-a-file"],
+)
+def test_unwritable_paths_are_one_line_errors(args):
+    assert_one_line_error(run_pbsm(*args), "pbsm: error:")
