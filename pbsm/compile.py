@@ -90,7 +90,8 @@ class BufferedCall:
     A plain call converts every argument to a ``DM`` and every result back, which for a chunk of a
     closed loop costs more than the computation.  Here the inputs are copied into fixed
     column-major arrays (a single column is repeated across a wider input) and the function writes
-    its results in place.  The returned arrays are overwritten by the next call.
+    its results in place; ``None`` for an input keeps what the previous call copied there.  The
+    returned arrays are overwritten by the next call.
     """
 
     def __init__(self, fn: ca.Function):
@@ -110,6 +111,8 @@ class BufferedCall:
         if len(args) != len(self._ins):
             raise ValueError(f"{self.fn.name()} takes {len(self._ins)} inputs, got {len(args)}")
         for dst, src in zip(self._ins, args, strict=True):
+            if src is None:
+                continue
             src = np.asarray(src, dtype=float)
             dst[...] = src.reshape(dst.shape[0], -1) if src.size != dst.size or src.ndim != 2 else src
         self._eval()

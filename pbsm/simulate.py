@@ -62,11 +62,12 @@ def nominal_faults(man: Manipulator, n: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
-def _plant_with_hand(man: Manipulator) -> ca.Function:
+def _plant_with_hand(man: Manipulator, payload: bool = False) -> ca.Function:
     """``plant_hand_ode(x, p_ref, hand, pf) -> xdot``: the plant with the hand and the plant faults.
 
     ``pf`` (12): pressure offset (bar), regulator time-constant error (relative), valve open (4),
-    supply max (bar), payload (kg), leak rates (4, 1/s).
+    supply max (bar), payload (kg), leak rates (4, 1/s).  The payload's dynamics cost a third of the
+    step, so they are built in only with ``payload=True``; otherwise ``pf[7]`` is not read.
     """
     x, p_ref, hand = ca.SX.sym("x", plant.N_STATES), ca.SX.sym("p_ref", 4), ca.SX.sym("hand", 4)
     pf = ca.SX.sym("pf", N_PLANT_FAULT)
@@ -75,7 +76,7 @@ def _plant_with_hand(man: Manipulator) -> ca.Function:
         regulator_time_scale=1 + pf[1],
         valve_open=tuple(pf[2 + i] for i in range(4)),
         supply_max_bar=pf[6],
-        payload_kg=pf[7],
+        payload_kg=pf[7] if payload else 0.0,
         leak_rate=tuple(pf[8 + i] for i in range(4)),
     )
     f_tip = trajectories.hand_force(man.arm, x[plant.Q], x[plant.DQ], hand)
@@ -89,13 +90,14 @@ def _plant_faults(fault, mu):
 
 
 @functools.lru_cache(maxsize=16)
-def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec) -> ca.Function:
+def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec, payload: bool = False) -> ca.Function:
     """``closed_loop_step(xc, ref, hand, fault, gains, mu) -> (xc_next, y)``: one controller period.
 
     ``xc`` (20): plant state, ``a(k-1)``, ``a(k-2)``, the previous encoder angles and the velocity
     estimate.  ``fault`` (13): see :func:`nominal_faults`; with the controller off the valves get
     ``p_m`` and the law's state is held at zero.  ``y`` (11): Delta-p commands, the law's output,
     valve saturation (0/1), tip force, tip position and tip velocity (at the start of the period).
+    ``payload=True`` builds in the dynamics of a payload at the tip (``fault[7]`` kg).
     """
     xc, ref, hand = ca.SX.sym("xc", N_XC), ca.SX.sym("ref", 8), ca.SX.sym("hand", 4)
     fault = ca.SX.sym("fault", N_FAULT)
@@ -113,7 +115,7 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec) -
     wanted = ca.vertcat(p_m + dp[0], p_m - dp[0], p_m + dp[1], p_m - dp[1])
     p_ref = pneumatics.set_point(man.pneumatics, wanted)
     saturated = ca.if_else(ca.mmax(ca.fabs(wanted - p_ref)) > 0, 1.0, 0.0)
-    step = plant.rk4_step(_plant_with_hand(man), T, man.sampling.plant_substeps, "plant_hand_step")
+    step = plant.rk4_step(_plant_with_hand(man, payload), T, man.sampling.plant_substeps, "plant_hand_step")
     x_next = step(x, p_ref, hand, _plant_faults(fault, mu))
     f_tip = trajectories.hand_force(man.arm, x[plant.Q], x[plant.DQ], hand)
     r = arm.forward_kinematics(man.arm)(x[plant.Q])
@@ -123,7 +125,7 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec) -
     names_in = ["xc", "ref", "hand", "fault", "gains", "mu"]
     # cse: the RK4 stages repeat many subexpressions (sines of the same angles, muscle geometry)
     return ca.Function(
-        f"closed_loop_step_{spec.space}",
+        f"closed_loop_step_{spec.space}" + ("_payload" if payload else ""),
         [xc, ref, hand, fault, gains, mu],
         [xc_next, y],
         names_in,
@@ -133,25 +135,27 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec) -
 
 
 @functools.lru_cache(maxsize=16)
-def closed_loop_chunk(man: Manipulator, ctl: Controllers, spec: ControllerSpec, n: int = CHUNK) -> ca.Function:
+def closed_loop_chunk(
+    man: Manipulator, ctl: Controllers, spec: ControllerSpec, n: int = CHUNK, payload: bool = False
+) -> ca.Function:
     """``n`` closed-loop periods in one function (``mapaccum``): per-sample ``ref``, ``hand`` and
     ``fault``; ``gains`` and ``mu`` given per sample too (repeat one column to hold them)."""
-    step = closed_loop_step(man, ctl, spec)
-    return step.mapaccum(f"closed_loop_{spec.space}", n, [0], [0])
+    step = closed_loop_step(man, ctl, spec, payload)
+    return step.mapaccum(step.name().replace("closed_loop_step", "closed_loop"), n, [0], [0])
 
 
 _COMPILED: dict = {}
 
 
 def chunk_runner(
-    man: Manipulator, ctl: Controllers, spec: ControllerSpec, compiled: bool = True
+    man: Manipulator, ctl: Controllers, spec: ControllerSpec, compiled: bool = True, payload: bool = False
 ) -> compile.BufferedCall:
     """The closed-loop chunk, compiled (or in the VM), ready to be called on NumPy arrays; cached."""
-    key = (man, ctl, spec.space, compiled)
+    key = (man, ctl, spec.space, compiled, payload)
     if key not in _COMPILED:
-        fn = closed_loop_chunk(man, ctl, spec)
+        fn = closed_loop_chunk(man, ctl, spec, payload=payload)
         if compiled:
-            fn = compile.compile_functions([fn], f"pbsm_loop_{spec.space}")[fn.name()]
+            fn = compile.compile_functions([fn], f"pbsm_loop_{spec.space}{'_payload' if payload else ''}")[fn.name()]
         _COMPILED[key] = compile.BufferedCall(fn)
     return _COMPILED[key]
 
@@ -241,10 +245,15 @@ def _run(run, man, ctl, spec, ref, gains, mus, meta) -> list[Result]:
     faults = ref.fault if ref.fault is not None else nominal_faults(man, n)
 
     def padded(a, fill):
-        return np.hstack([a, np.repeat(fill, pad, axis=1)])
+        """Column-major (so that a chunk's columns are contiguous), padded to whole chunks."""
+        out = np.empty((a.shape[0], n + pad), order="F")
+        out[:, :n] = a
+        out[:, n:] = fill
+        return out
 
-    refs = padded(ref.stacked(), ref.stacked()[:, -1:])
-    hands = padded(ref.hand.T, np.zeros((4, 1)))
+    stacked = ref.stacked()
+    refs = padded(stacked, stacked[:, -1:])
+    hands = padded(ref.hand.T, 0.0)
     fts = padded(faults.T, faults.T[:, -1:])
     x0 = initial_state(man, ctl, ref.q_d[0]) if ref.x0 is None else initial_state_from(man, ref.x0)
     states = np.empty((runs, N_XC, n + pad + 1))
@@ -252,20 +261,21 @@ def _run(run, man, ctl, spec, ref, gains, mus, meta) -> list[Result]:
     states[:, :, 0] = x0
     g_all = np.tile(np.repeat(gains[:, None], CHUNK, axis=1), (1, runs))
     mu_all = np.repeat(mus, CHUNK, axis=1)
+
+    def tiled(a):
+        return a if runs == 1 else np.tile(a, (1, runs))
+
     for start in range(0, n + pad, CHUNK):
         sl = slice(start, start + CHUNK)
-        tile = (1, runs)
-        xs, ys = run(
-            states[:, :, start].T,
-            np.tile(refs[:, sl], tile),
-            np.tile(hands[:, sl], tile),
-            np.tile(fts[:, sl], tile),
-            g_all,
-            mu_all,
-        )
+        held = (g_all, mu_all) if start == 0 else (None, None)  # the gains and model errors stay put
+        xs, ys = run(states[:, :, start].T, tiled(refs[:, sl]), tiled(hands[:, sl]), tiled(fts[:, sl]), *held)
         states[:, :, start + 1 : start + CHUNK + 1] = xs.reshape(N_XC, runs, CHUNK).transpose(1, 0, 2)
         y[:, :, sl] = ys.reshape(N_Y, runs, CHUNK).transpose(1, 0, 2)
     return _results(man, ctl, spec, ref, states[:, :, :n], y[:, :, :n], gains, mus, faults, meta)
+
+
+def _has_payload(ref) -> bool:
+    return ref.fault is not None and bool(np.any(ref.fault[:, 7] != 0))
 
 
 def _check(gains, mus):
@@ -292,7 +302,8 @@ def simulate(
     """
     mus = np.asarray(mu, dtype=float).reshape(-1, 1)
     gains = _check(gains, mus)
-    return _run(chunk_runner(man, ctl, spec, compiled), man, ctl, spec, ref, gains, mus, meta)[0]
+    run = chunk_runner(man, ctl, spec, compiled, _has_payload(ref))
+    return _run(run, man, ctl, spec, ref, gains, mus, meta)[0]
 
 
 _BATCH: dict = {}
@@ -317,9 +328,10 @@ def simulate_batch(
     if not (isinstance(threads, int) and threads >= 1):
         raise ValueError(f"threads {threads!r} is not allowed; it must be a positive integer")
     runs = mus.shape[1]
-    key = (man, ctl, spec.space, runs, threads)
+    payload = _has_payload(ref)
+    key = (man, ctl, spec.space, runs, threads, payload)
     if key not in _BATCH:
-        chunk = closed_loop_chunk(man, ctl, spec)
+        chunk = closed_loop_chunk(man, ctl, spec, payload=payload)
         fn = chunk.map(runs, "thread", threads) if threads > 1 else chunk.map(runs)
         lib = compile.compile_functions([fn], f"pbsm_batch_{spec.space}_{runs}_{threads}")[fn.name()]
         _BATCH[key] = compile.BufferedCall(lib)
@@ -330,7 +342,8 @@ def replay_tip(man: Manipulator, res: Result, substeps: int) -> np.ndarray:
     """The tip path when the plant is driven open-loop by ``res``'s set points and hand, integrated
     with ``substeps`` RK4 sub-steps per period: the integration error of a run, free of the
     feedback (whose encoder quantisation turns rounding-level differences into whole counts)."""
-    step = plant.rk4_step(_plant_with_hand(man), man.sampling.period_s, substeps, "plant_hand_step")
+    payload = bool(np.any(res.fault[:, 7] != 0))
+    step = plant.rk4_step(_plant_with_hand(man, payload), man.sampling.period_s, substeps, "plant_hand_step")
     x0 = plant.initial_state(res.q[0], res.p[0])
     x0[plant.DQ] = res.dq[0]
     mu = np.asarray(res.meta["mu"])
