@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from pbsm import trajectories
+from pbsm import arm, trajectories
 from pbsm.params import Experiments, Manipulator
 from pbsm.simulate import nominal_faults
 
@@ -46,15 +46,14 @@ def fault_window(kind: str, exp: Experiments) -> tuple[float, float]:
 def fault_reference(kind: str, man: Manipulator, exp: Experiments) -> trajectories.Reference:
     """The fixed-target reference of the fault study with the fault's schedule."""
     start, end = fault_window(kind, exp)
-    f, p = exp.faults, exp.push
+    f = exp.faults
     T = man.sampling.period_s
-    held = dataclasses.replace(p, n_pushes=1, first_push_s=1e3)  # no hand: only the target
-    base = trajectories.push(man.arm, held, T, np.random.default_rng(0))
     n = int(round((f.onset_s + f.observe_s) / T))
     t = T * np.arange(n)
-    ref = trajectories.Reference(
-        t, base.q_d[:1].repeat(n, 0), np.zeros((n, 2)), base.r_d[:1].repeat(n, 0), np.zeros((n, 2)), np.zeros((n, 4))
-    )
+    target = np.array([exp.push.target_x_m, exp.push.target_y_m])
+    q_target = arm.inverse_kinematics(man.arm, target)
+    zeros = np.zeros((n, 2))
+    ref = trajectories.Reference(t, np.tile(q_target, (n, 1)), zeros, np.tile(target, (n, 1)), zeros, np.zeros((n, 4)))
     sched = nominal_faults(man, n)
     during = (t >= start) & (t < end)
     if kind == "sensor-glitch":

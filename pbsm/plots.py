@@ -7,7 +7,7 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pbsm import actuation, arm, ppam
+from pbsm import actuation, arm, ppam, trajectories
 from pbsm.params import Experiments, Manipulator
 
 __all__ = [
@@ -40,13 +40,8 @@ def fig03_configuration(man: Manipulator, exp: Experiments):
     """Fig. 3: the inverse elbow configuration, the 20 cm circle and the step-test poses."""
     fig, ax = plt.subplots(figsize=(6, 5))
     c = exp.circle
-    th = np.linspace(0.0, 2 * math.pi, 200)
-    ax.plot(
-        c.centre_x_m + c.diameter_m / 2 * np.cos(th),
-        c.centre_y_m + c.diameter_m / 2 * np.sin(th),
-        "k--",
-        label=f"circle, {c.diameter_m * 100:.0f} cm",
-    )
+    pts, _ = trajectories.circle_point(c, np.linspace(0.0, 2 * math.pi, 200))
+    ax.plot(pts[:, 0], pts[:, 1], "k--", label=f"circle, {c.diameter_m * 100:.0f} cm")
     s = exp.step
     for q1, col in ((s.q1_low_deg, "C0"), (s.q1_high_deg, "C1")):
         draw_arm(ax, man, np.radians([q1, s.q2_deg]), color=col, label=f"q = ({q1:.0f}, {s.q2_deg:.0f}) deg")
@@ -124,11 +119,7 @@ def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 
     dp = np.asarray(conv(qs, grav, dp_params.mean_pressure_bar))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     c = exp.circle
-    th = np.linspace(0, 2 * math.pi, 200)
-    circle_q = arm.inverse_kinematics(
-        man.arm,
-        np.column_stack([c.centre_x_m + c.diameter_m / 2 * np.cos(th), c.centre_y_m + c.diameter_m / 2 * np.sin(th)]),
-    )
+    circle_q = arm.inverse_kinematics(man.arm, trajectories.circle_point(c, np.linspace(0, 2 * math.pi, 200))[0])
     for j, ax in enumerate(axes):
         im = ax.pcolormesh(
             np.degrees(g1), np.degrees(g2), dp[j].reshape(g1.shape), cmap="RdBu_r", shading="auto", vmin=-1.2, vmax=1.2

@@ -40,7 +40,7 @@ __all__ = [
 
 CHUNK = 1000
 N_XC = plant.N_STATES + 8  # plant, a(k-1), a(k-2), previous measured angles, velocity estimate
-N_Y = 11  # Delta-p (2), law output (2), valve saturation flag, tip force (2), tip position (2) and velocity (2)
+N_Y = 15  # Delta-p (2), law output (2), saturation flag, tip force (2), tip position (2), velocity (2), set points (4)
 
 
 def quantize(man: Manipulator, q):
@@ -95,8 +95,9 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec, p
 
     ``xc`` (20): plant state, ``a(k-1)``, ``a(k-2)``, the previous encoder angles and the velocity
     estimate.  ``fault`` (13): see :func:`nominal_faults`; with the controller off the valves get
-    ``p_m`` and the law's state is held at zero.  ``y`` (11): Delta-p commands, the law's output,
-    valve saturation (0/1), tip force, tip position and tip velocity (at the start of the period).
+    ``p_m`` and the law's state is held at zero.  ``y`` (15): Delta-p commands, the law's output,
+    valve saturation (0/1), tip force, tip position and tip velocity (at the start of the period), and
+    the set points sent to the regulators.
     ``payload=True`` builds in the dynamics of a payload at the tip (``fault[7]`` kg).
     """
     xc, ref, hand = ca.SX.sym("xc", N_XC), ca.SX.sym("ref", 8), ca.SX.sym("hand", 4)
@@ -121,7 +122,7 @@ def closed_loop_step(man: Manipulator, ctl: Controllers, spec: ControllerSpec, p
     r = arm.forward_kinematics(man.arm)(x[plant.Q])
     dr = ca.mtimes(arm.jacobian(man.arm)(x[plant.Q]), x[plant.DQ])
     xc_next = ca.vertcat(x_next, on * a, on * a1, q_m, dq_m)
-    y = ca.vertcat(dp, f, saturated, f_tip, r, dr)
+    y = ca.vertcat(dp, f, saturated, f_tip, r, dr, p_ref)
     names_in = ["xc", "ref", "hand", "fault", "gains", "mu"]
     # cse: the RK4 stages repeat many subexpressions (sines of the same angles, muscle geometry)
     return ca.Function(
@@ -204,13 +205,11 @@ class Result:
         return np.hypot(*(self.r_d - self.r).T)
 
 
-def _results(man, ctl, spec, ref, states, y, gains, mus, faults, meta) -> list[Result]:
+def _results(spec, ref, states, y, gains, mus, faults, meta) -> list[Result]:
     out = []
-    p_m, pn = ctl.delta_p.mean_pressure_bar, man.pneumatics
     for b in range(states.shape[0]):
         st, yb = states[b], y[b]
         dp = yb[0:2].T
-        wanted = np.column_stack([p_m + dp[:, 0], p_m - dp[:, 0], p_m + dp[:, 1], p_m - dp[:, 1]])
         out.append(
             Result(
                 t=ref.t,
@@ -223,7 +222,7 @@ def _results(man, ctl, spec, ref, states, y, gains, mus, faults, meta) -> list[R
                 dr=yb[9:11].T,
                 r_d=ref.r_d,
                 dp_cmd=dp,
-                p_ref=np.clip(wanted, pn.min_pressure_bar, pn.max_pressure_bar),
+                p_ref=yb[11:15].T,
                 f_law=yb[2:4].T,
                 saturated=yb[4] > 0.5,
                 f_tip=yb[5:7].T,
@@ -271,7 +270,7 @@ def _run(run, man, ctl, spec, ref, gains, mus, meta) -> list[Result]:
         xs, ys = run(states[:, :, start].T, tiled(refs[:, sl]), tiled(hands[:, sl]), tiled(fts[:, sl]), *held)
         states[:, :, start + 1 : start + CHUNK + 1] = xs.reshape(N_XC, runs, CHUNK).transpose(1, 0, 2)
         y[:, :, sl] = ys.reshape(N_Y, runs, CHUNK).transpose(1, 0, 2)
-    return _results(man, ctl, spec, ref, states[:, :, :n], y[:, :, :n], gains, mus, faults, meta)
+    return _results(spec, ref, states[:, :, :n], y[:, :, :n], gains, mus, faults, meta)
 
 
 def _has_payload(ref) -> bool:
