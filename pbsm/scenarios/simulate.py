@@ -393,6 +393,8 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta) -> Result:
         events=ref.events,
         meta={"controller": controller.name, "gains": gains.tolist(), "mu": mu.tolist(), **(meta or {})},
     )
+    if np.isfinite(st.sum() + yb.sum()):
+        return res  # all finite (the sum of the contiguous blocks; an overflow only sends it to the search)
     return check_finite(res)
 
 
@@ -414,15 +416,17 @@ def _rest_state(man: Manipulator, ctl: Controllers, q0: tuple, controller: Contr
 def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, ref: trajectories.Reference, n_pad: int):
     """What a run reads, for ``n_pad`` samples (``len(ref)`` rounded up to whole chunks).
 
-    Returns the reference's four ``(n, 2)`` parts in the order of ``ref.stacked()`` (copied chunk by
-    chunk into a small buffer as the run goes), the hand and the fault inputs one sample a row (so
-    that, read as column-major ``rows x n_pad``, a chunk's columns are contiguous; the fault inputs
-    of a healthy run are one chunk's rows that every chunk reads), the fault rows of the result, and
-    the first closed-loop state.  The padding holds the last sample and lets go of the hand; it is
-    never part of a result.
+    Returns the reference (``[q_d, dq_d, r_d, dr_d]`` of a sample a row), the hand and the fault
+    inputs one sample a row (so that, read as column-major ``rows x n_pad``, a chunk's columns are
+    contiguous; the fault inputs of a healthy run are one chunk's rows that every chunk reads), the
+    fault rows of the result, and the first closed-loop state.  The padding holds the last sample
+    of the reference and the faults and lets go of the hand; it is never part of a result.  Laid
+    out once, they are read by every run of a batch.
     """
     n = len(ref)
-    parts = tuple(np.asarray(a, dtype=float) for a in (ref.q_d, ref.dq_d, ref.r_d, ref.dr_d))
+    refs = np.empty((n_pad, 8))
+    np.concatenate([ref.q_d, ref.dq_d, ref.r_d, ref.dr_d], axis=1, out=refs[:n])
+    refs[n:] = refs[n - 1]
     hands = ref.hand if n == n_pad else np.zeros((n_pad, 4))
     if n != n_pad:
         hands[:n] = ref.hand
@@ -437,7 +441,7 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
         x0 = _rest_state(man, ctl, tuple(ref.q_d[0]), controller)
     else:
         x0 = initial_state_from(man, ref.x0, controller)
-    return parts, hands, fault_in, faults, x0
+    return refs, hands, fault_in, faults, x0
 
 
 def _flat(a: np.ndarray) -> memoryview:
@@ -457,42 +461,37 @@ def _buffer(fn: ca.Function):
     return bufs[id(fn)][1:]
 
 
-def _iterate(fn: ca.Function, parts, hands, fault_in, x0, gains, mu, out=None) -> tuple[np.ndarray, np.ndarray]:
+def _iterate(fn: ca.Function, refs, hands, fault_in, x0, gains, mu, out=None) -> tuple[np.ndarray, np.ndarray]:
     """One run: the chunk function ``fn`` over the inputs of :func:`_sample_inputs`.
 
-    Every chunk writes its states and outputs straight into the run's arrays and reads the hand and
-    the faults from theirs (CasADi's buffer interface pointed at their slices); only the reference
-    passes through a chunk-sized buffer, which stays in cache.  Returns the states (row ``k``: the
-    closed-loop state at sample ``k``) and the outputs, for the padded length (into ``out``, if given).
+    Every chunk reads its inputs from the run's arrays and writes its states and outputs straight
+    into the run's result arrays (CasADi's buffer interface pointed at their slices: no copies).
+    Returns the states (row ``k``: the closed-loop state at sample ``k``) and the outputs, for the
+    padded length (into ``out``, if given).
     """
-    n, n_pad = len(parts[0]), hands.shape[0]
+    n_pad = hands.shape[0]
     states, y = out if out is not None else (np.empty((n_pad + 1, x0.size)), np.empty((n_pad, fn.size1_out(1))))
     states[0] = x0
-    refs = np.empty((CHUNK, 2 * len(parts)))
     held_gains = np.empty((CHUNK, gains.size))
     held_gains[:] = gains
     held_mu = np.empty((CHUNK, mu.size))
     held_mu[:] = mu
     buf, evaluate = _buffer(fn)
-    buf.set_arg(1, _flat(refs))
-    buf.set_arg(4, _flat(held_gains))
-    buf.set_arg(5, _flat(held_mu))
+    set_arg, set_res = buf.set_arg, buf.set_res
+    set_arg(4, _flat(held_gains))
+    set_arg(5, _flat(held_mu))
     per_sample_faults = fault_in.shape[0] == n_pad
     if not per_sample_faults:
-        buf.set_arg(3, _flat(fault_in))
+        set_arg(3, _flat(fault_in))
     for start in range(0, n_pad, CHUNK):
         end = start + CHUNK
-        m = min(CHUNK, n - start)
-        for i, a in enumerate(parts):
-            refs[:m, 2 * i : 2 * i + 2] = a[start : start + m]
-        if m < CHUNK:
-            refs[m:] = refs[m - 1]
-        buf.set_arg(0, _flat(states[start]))
-        buf.set_arg(2, _flat(hands[start:end]))
+        set_arg(0, _flat(states[start]))
+        set_arg(1, _flat(refs[start:end]))
+        set_arg(2, _flat(hands[start:end]))
         if per_sample_faults:
-            buf.set_arg(3, _flat(fault_in[start:end]))
-        buf.set_res(0, _flat(states[start + 1 : end + 1]))
-        buf.set_res(1, _flat(y[start:end]))
+            set_arg(3, _flat(fault_in[start:end]))
+        set_res(0, _flat(states[start + 1 : end + 1]))
+        set_res(1, _flat(y[start:end]))
         evaluate()
         if buf.ret() != 0:
             raise RuntimeError(f"evaluating {fn.name()} failed (status {buf.ret()})")
@@ -502,10 +501,10 @@ def _iterate(fn: ca.Function, parts, hands, fault_in, x0, gains, mu, out=None) -
 def _run(run, man, ctl, controller, ref, gains, mus, meta) -> list[Result]:
     """Iterate the chunk function ``run`` over the reference, once per column of ``mus``."""
     n = len(ref)
-    parts, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n + (-n) % CHUNK)
+    refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n + (-n) % CHUNK)
     out = []
     for b in range(mus.shape[1]):
-        states, y = _iterate(run.fn, parts, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
+        states, y = _iterate(run.fn, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
         out.append(_result(controller, ref, states[:n], y[:n], gains, mus[:, b], faults, meta))
     return out
 
@@ -588,7 +587,7 @@ def simulate_batch(
     fn = chunk_runner(man, ctl, controller, True, _has_payload(ref), model_man).fn
     n = len(ref)
     n_pad = n + (-n) % CHUNK
-    parts, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n_pad)
+    refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n_pad)
     # one block for all the runs: large enough for transparent huge pages, so that writing the
     # results costs a page fault per 2 MB rather than per 4 kB
     states_all = np.empty((mus.shape[1], n_pad + 1, x0.size))
@@ -596,7 +595,7 @@ def simulate_batch(
 
     def one(b: int) -> Result:
         mu = np.ascontiguousarray(mus[:, b])
-        states, y = _iterate(fn, parts, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
+        states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
         return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
 
     if threads == 1 or mus.shape[1] == 1:

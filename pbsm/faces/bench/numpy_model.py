@@ -204,6 +204,7 @@ def scalar_constants(nm: NumpyModel) -> dict:
                 mg.dead_volume_m3,
                 mg.hysteresis_fraction,
                 mg.hysteresis_contraction,
+                mg.neutral_contraction,
             )
         )
     joints = [
@@ -237,7 +238,7 @@ def scalar_constants(nm: NumpyModel) -> dict:
         "p_min": pn.min_pressure_bar,
         "p_max": pn.max_pressure_bar,
         "deadband": pn.deadband_bar,
-        "slew": pn.slew_limit_bar_s,
+        "fill": pn.polytropic_index * pn.atmospheric_pressure_bar * pn.flow_limit_l_min * pneumatics.M3_S_PER_L_MIN,
         "tau_reg": pn.time_constant_s,
         "polytropic": pn.polytropic_index,
         "p_atm": pn.atmospheric_pressure_bar,

@@ -31,8 +31,8 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
     fit_lo, fit_hi, PA = K["fit_lo"], K["fit_hi"], K["pa_per_bar"]
     g0, g1 = K["groups"]
     j0, j1 = K["joints"]
-    p_min, p_max, deadband, slew, tau_reg = K["p_min"], K["p_max"], K["deadband"], K["slew"], K["tau_reg"]
-    polytropic, p_atm = K["polytropic"], K["p_atm"]
+    p_min, p_max, deadband, tau_reg = K["p_min"], K["p_max"], K["deadband"], K["tau_reg"]
+    polytropic, p_atm, fill = K["polytropic"], K["p_atm"], K["fill"]
     T, substeps, res, alpha, p_m, min_gain = K["T"], K["substeps"], K["res"], K["alpha"], K["p_m"], K["min_gain"]
     inv_res = 1.0 / res
 
@@ -42,7 +42,7 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
 
     @jit
     def muscle(g, q, s):
-        """Torque function (N m/bar), dL/dq and volume of one muscle of group ``g`` (side ``s``)."""
+        """Torque function (N m/bar), dL/dq, volume and contraction of one muscle of group ``g`` (side ``s``)."""
         th = q - g[0]
         st, ct = sin(th), cos(th)
         d, h, a = g[1], g[2], g[3]
@@ -54,7 +54,7 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
         c_h, c0, c1, c2, c3, v0 = g[6], g[7], g[8], g[9], g[10], g[11]
         f_t = fmax(c_h / sqrt(e) + c0 + e * (c1 + e * (c2 + e * c3)), 0.0)
         f_v = v0 + 2 * c_h * sqrt(e) + e * (c0 + e * (c1 / 2 + e * (c2 / 3 + e * c3 / 4)))
-        return -g[12] * f_t * dl, dl, g[13] * f_v + g[14]
+        return -g[12] * f_t * dl, dl, g[13] * f_v + g[14], eps
 
     @jit
     def tip(x):
@@ -74,6 +74,7 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
         vol_rate = m / PA * dq
         err = fmin(fmax(p_ref, p_min), p_max) - p
         err = err - deadband * soft_sign(err / deadband)
+        slew = fill / vol  # the regulator's flow limit on dp/dt in this volume
         valve = slew * soft_sign(err / (tau_reg * slew))
         eps_rate = -dl * dq / g[5]
         return valve - polytropic * (p + p_atm) * vol_rate / vol, (eps_rate - fabs(eps_rate) * z) / g[16]
@@ -88,10 +89,10 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
     @jit
     def ode(x, pr, hand):
         q0, q1, dq0, dq1 = x[0], x[1], x[2], x[3]
-        ma, dla, va = muscle(g0, q0, 1.0)
-        mb, dlb, vb = muscle(g0, q0, -1.0)
-        mc, dlc, vc = muscle(g1, q1, 1.0)
-        md, dld, vd = muscle(g1, q1, -1.0)
+        ma, dla, va, _ = muscle(g0, q0, 1.0)
+        mb, dlb, vb, _ = muscle(g0, q0, -1.0)
+        mc, dlc, vc, _ = muscle(g1, q1, 1.0)
+        md, dld, vd, _ = muscle(g1, q1, -1.0)
         tau0 = 0.0 + x[4] * ma * (1.0 - g0[15] * x[8])
         tau0 = tau0 + x[5] * mb * (1.0 - g0[15] * x[9])
         tau1 = 0.0 + x[6] * mc * (1.0 - g1[15] * x[10])
@@ -185,6 +186,11 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
         return (g - p_m * (mp + mn)) / diff + f
 
     @jit
+    def torque_error(m, u, e0, e1, e2):
+        """The controller's torque function with its error, quadratic in the contraction's offset ``u``."""
+        return (1 + e0 + e1 * u + e2 * u * u) * m
+
+    @jit
     def controller(c, x, ref, gains, mu):
         """One sample of method 2: the new controller state and the four set points."""
         kp, ki, kd, lam, limit = gains[0], gains[1], gains[2], gains[3], gains[4]
@@ -194,13 +200,17 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
         dqm1 = alpha * c[7] + (1 - alpha) * (qm1 - c[5]) / T
         f0, a0 = law((ref[0] - qm0) + lam * (ref[2] - dqm0), c[0], c[2], kp, ki, kd, lam, limit)  # eq. (19)
         f1, a1 = law((ref[1] - qm1) + lam * (ref[3] - dqm1), c[1], c[3], kp, ki, kd, lam, limit)
-        ma, _, _ = muscle(g0, qm0 + mu[4], 1.0)
-        mb, _, _ = muscle(g0, qm0 + mu[4], -1.0)
-        mc, _, _ = muscle(g1, qm1 + mu[5], 1.0)
-        md, _, _ = muscle(g1, qm1 + mu[5], -1.0)
+        ma, _, _, ea = muscle(g0, qm0 + mu[4], 1.0)
+        mb, _, _, eb = muscle(g0, qm0 + mu[4], -1.0)
+        mc, _, _, ec = muscle(g1, qm1 + mu[5], 1.0)
+        md, _, _, ed = muscle(g1, qm1 + mu[5], -1.0)
         gr0, gr1 = gravity(qm0, qm1, mu[6], mu[7], mu[8])
-        dp0 = delta_p((1 + mu[0]) * ma, (1 + mu[1]) * mb, gr0, f0)
-        dp1 = delta_p((1 + mu[2]) * mc, (1 + mu[3]) * md, gr1, f1)
+        ma = torque_error(ma, ea - g0[17], mu[0], mu[11], mu[15])
+        mb = torque_error(mb, eb - g0[17], mu[1], mu[12], mu[16])
+        mc = torque_error(mc, ec - g1[17], mu[2], mu[13], mu[17])
+        md = torque_error(md, ed - g1[17], mu[3], mu[14], mu[18])
+        dp0 = delta_p(ma, mb, gr0, f0)
+        dp1 = delta_p(mc, md, gr1, f1)
         p_ref = (
             fmin(fmax(p_m + dp0, p_min), p_max),
             fmin(fmax(p_m - dp0, p_min), p_max),
