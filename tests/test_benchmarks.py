@@ -6,7 +6,8 @@ import pytest
 from pbsm import compile, params
 from pbsm.faces import cli
 from pbsm.faces.bench import peers
-from pbsm.scenarios import experiments
+from pbsm.physics import plant
+from pbsm.scenarios import experiments, simulate
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +41,19 @@ def test_c_loop_ends_where_the_python_loop_does(case, tmp_path):
     _, final = peers.c_loop(case, n, tmp_path)
     tip_after = peers.pbsm_run(case, n + 1, True)[1][n]
     assert np.hypot(*(case.numpy.tip(final[:12])[0] - tip_after)) < 1e-9
+
+
+@pytest.mark.skipif(compile.c_compiler() is None, reason="no C compiler")
+def test_recording_c_loop_holds_the_python_loops_states_and_outputs(case, tmp_path):
+    n = 700
+    _, final, states, ys = peers.c_loop(case, n, tmp_path, record=True)
+    res = simulate.simulate(case.man, case.ctl, case.spec, case.ref.head(n + 1), case.gains, case.mu)
+    # row k of the C loop's states is the state after step k: the Python loop's sample k + 1
+    for cols, series in ((plant.Q, res.q), (plant.DQ, res.dq), (plant.P, res.p)):
+        assert np.array_equal(states[:, cols], series[1:])
+    for name, series in (("r", res.r), ("dr", res.dr), ("p_ref", res.p_ref), ("dp", res.dp_cmd)):
+        assert np.array_equal(ys[:, simulate.Y[name]], series[:n])
+    assert np.array_equal(final, states[-1])
 
 
 @pytest.mark.parametrize("threads", [1, 2])

@@ -6,7 +6,8 @@ import pytest
 from conftest import assert_one_line_error, run_pbsm
 
 from pbsm.faces import cli
-from pbsm.scenarios import distributed, simulate, sweep
+from pbsm import params
+from pbsm.scenarios import distributed, ensembles, simulate, sweep
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +27,20 @@ def test_two_workers_give_the_local_sweep_run_by_run(client):
     # each worker built (or loaded) the compiled loop once for all the batches and experiments it ran
     compiled = client.run(lambda: len(simulate._COMPILED))
     assert max(compiled.values()) == 1, compiled
+
+
+def test_two_workers_give_the_local_ensemble_arm_by_arm(client):
+    man, ctl, exp = params.load_manipulator(), params.load_controllers(), params.load_experiments()
+    keys = ensembles.plant_parameters(man)
+    theta, arms = ensembles.draw_arms(man, 3, seed=2, keys=keys)
+    budget = ensembles.Budget(gain_scales=2, sweep_runs=2, width=4, threads=1)
+    local = ensembles.ensemble_evidence(man, ctl, exp, theta, arms, budget, keys)
+    blocks = []
+    spread = ensembles.ensemble_evidence(
+        man, ctl, exp, theta, arms, budget, keys, progress=lambda done: blocks.extend(done) or blocks, client=client
+    )
+    assert spread == local  # every arm's records and sweeps, exactly
+    assert len(blocks) > len(local)  # a task per block of runs, more than one per arm
 
 
 def test_the_sweep_command_on_a_local_cluster_writes_the_local_runs(tmp_path):

@@ -125,7 +125,7 @@ def test_ensemble_claims_document(monkeypatch, man, ctl, exp):
     nominal = claims.evaluate(_records(_metrics()), _sweeps())
     n = 24
 
-    def evidence(man, ctl, exp, theta, arms, budget, keys, progress):
+    def evidence(man, ctl, exp, theta, arms, budget, keys, progress, client=None):
         out = []
         for i in range(len(arms)):
             m = _metrics()
@@ -154,6 +154,13 @@ def test_ensemble_claims_document(monkeypatch, man, ctl, exp):
         (["--plants", "-3"], "plants '-3' is not allowed"),
         (["--plants", "many"], "plants 'many' is not an integer"),
         (["--plants", "2", "--seed", "-1"], "seed '-1' is not allowed"),
+        (["--workers", "2"], "--dask, --workers and --scheduler spread the drawn arms' runs; they need --plants"),
+        (["--plants", "2", "--workers", "0"], "workers '0' is not allowed"),
+        (["--plants", "2", "--scheduler", "nowhere"], "scheduler address 'nowhere' is not allowed"),
+        (
+            ["--plants", "2", "--scheduler", "tcp://127.0.0.1:9"],
+            "scheduler 'tcp://127.0.0.1:9' is not reachable within",
+        ),
     ],
 )
 def test_cli_claims_refuses_bad_plants(args, needle):

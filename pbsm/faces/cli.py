@@ -322,6 +322,14 @@ def _positive_int(name: str):
     return parse
 
 
+def _cluster_options(p, what: str) -> None:
+    p.add_argument("--dask", action="store_true", help=f"run {what} on a local Dask cluster, a worker per core")
+    p.add_argument("--workers", type=_positive_int("workers"), help="worker processes of the local Dask cluster")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help=f"run {what} on the Dask cluster at ADDRESS (tcp://HOST:PORT)"
+    )
+
+
 def _json_file(p, what: str) -> None:
     p.add_argument("--json", type=Path, default=None, help=f"also write the {what} to this JSON file")
     p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
@@ -373,10 +381,15 @@ def _bench(args) -> int:
             f"  {name:18s} {v['sim_duration_s']:11.1f} {v['wall_s']:10.4g} {v['realtime_factor']:12.4g} "
             f"{rec['speedup'][name]:11.4g}x {v['max_tip_deviation_mm']:11.2g} {jit}"
         )
-    c = rec["c_loop"]
+    for key, name in (("c_loop", "pure C loop"), ("c_kernel", "C, last state only")):
+        c = rec[key]
+        print(
+            f"  {name:18s} {c['sim_duration_s']:11.1f} {c['wall_s']:10.4g} {c['realtime_factor']:12.4g} "
+            f"{c['wall_s'] / rec['implementations']['pbsm-compiled']['wall_s']:11.4g}x"
+        )
     print(
-        f"  {'pure C loop':18s} {c['sim_duration_s']:11.1f} {c['wall_s']:10.4g} {c['realtime_factor']:12.4g} "
-        f"{c['wall_s'] / rec['implementations']['pbsm-compiled']['wall_s']:11.4g}x"
+        "  (the pure C loop stores every step's state and outputs, as pbsm's Result holds them; "
+        "the last row only the final state)"
     )
     b = rec["batch"]
     print(f"law step in C: {rec['law_step_ns']:.1f} ns; compile of the closed loop: {rec['compile_s']:.1f} s")
@@ -399,6 +412,7 @@ def _bench(args) -> int:
 
 
 def _claims(args) -> int:
+    import contextlib
     import os
 
     from tqdm import tqdm
@@ -411,21 +425,33 @@ def _claims(args) -> int:
         folder = args.json.parent
         if not folder.is_dir() or not os.access(folder, os.W_OK):
             raise UsageError(f"--json {args.json}: cannot be written (no writable folder {folder})")
+    on_dask = args.dask or args.workers is not None or args.scheduler is not None
+    if args.plants is None and on_dask:
+        raise UsageError("--dask, --workers and --scheduler spread the drawn arms' runs; they need --plants")
     man, ctl, exp = _load_params(args)
-    verdicts = claims.nominal_claims(man, ctl, exp, progress=lambda jobs: tqdm(jobs, desc="claims", unit="run"))
-    doc = claims.claims_json(verdicts)
-    if args.plants is not None:
-        from pbsm.scenarios import ensembles
+    with contextlib.ExitStack() as stack:
+        client = None
+        if on_dask:  # connected (or started) first: a bad or unreachable scheduler fails before any run
+            from pbsm.scenarios import distributed
 
-        doc = ensembles.ensemble_claims(
-            man,
-            ctl,
-            exp,
-            args.plants,
-            args.seed,
-            nominal=verdicts,
-            progress=lambda jobs: tqdm(jobs, desc=f"{args.plants} arms", unit="batch"),
-        )
+            client = stack.enter_context(distributed.cluster(args.scheduler, args.workers))
+        verdicts = claims.nominal_claims(man, ctl, exp, progress=lambda jobs: tqdm(jobs, desc="claims", unit="run"))
+        doc = claims.claims_json(verdicts)
+        if args.plants is not None:
+            from pbsm.scenarios import ensembles
+
+            doc = ensembles.ensemble_claims(
+                man,
+                ctl,
+                exp,
+                args.plants,
+                args.seed,
+                # on Dask a block of runs per worker process, one thread each
+                budget=ensembles.Budget(threads=1) if on_dask else ensembles.Budget(),
+                nominal=verdicts,
+                progress=lambda jobs: tqdm(jobs, desc=f"{args.plants} arms", unit="batch"),
+                client=client,
+            )
     quotes = {c.id: c.quote for c in claims.CLAIMS}
     print(f"{'claim':5s}  {'the paper':50s}  verdict (nominal arm)")
     for v in verdicts:
@@ -497,11 +523,7 @@ def _parser() -> _Parser:
         default=None,
         help="threads that run each batch of runs (default 2; 1 on Dask, a batch per worker process)",
     )
-    p.add_argument("--dask", action="store_true", help="run the batches on a local Dask cluster, a worker per core")
-    p.add_argument("--workers", type=_positive_int("workers"), help="worker processes of the local Dask cluster")
-    p.add_argument(
-        "--scheduler", metavar="ADDRESS", help="run the batches on the Dask cluster at ADDRESS (tcp://HOST:PORT)"
-    )
+    _cluster_options(p, "the batches")
     _json_file(p, "results")
     _param_files(p)
     p.set_defaults(func=_sweep)
@@ -516,6 +538,7 @@ def _parser() -> _Parser:
         help="also judge them on this many arms drawn from the estimates' ranges, with the drivers of each",
     )
     p.add_argument("--seed", type=_seed, default=0, help="seed of the drawn arms (default 0)")
+    _cluster_options(p, "the drawn arms' runs")
     _json_file(p, "claims and verdicts")
     _param_files(p)
     p.set_defaults(func=_claims)

@@ -35,6 +35,7 @@ Sensitivity
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -178,6 +179,21 @@ def _runner(man: Manipulator, ctl: Controllers, controller, keys: tuple[str, ...
     return _RUNNERS[key]
 
 
+def _width(width: int, jobs: int, threads: int) -> int:
+    """The runs per compiled call: ``width``, at most ``jobs``, a multiple of ``threads``."""
+    width = max(1, min(width, jobs))
+    return threads * math.ceil(width / threads) if threads > 1 else width
+
+
+def _padded_inputs(ref):
+    """The reference and the hand, ``(8, n_pad)`` and ``(4, n_pad)``, padded to whole chunks."""
+    pad = (-len(ref)) % CHUNK
+    stacked = ref.stacked()
+    refs = np.concatenate([stacked, np.repeat(stacked[:, -1:], pad, axis=1)], axis=1)
+    hands = np.concatenate([ref.hand.T, np.zeros((4, pad))], axis=1)
+    return refs, hands
+
+
 def run_jobs(
     man: Manipulator,
     ctl: Controllers,
@@ -205,60 +221,107 @@ def run_jobs(
     controller = get_controller(controller)
     if ref.fault is not None:
         raise ValueError("the ensemble runs the paper's experiments; a fault reference is not one of them")
-    width = max(1, min(width, len(jobs)))
-    if threads > 1:
-        width = threads * math.ceil(width / threads)
+    width = _width(width, len(jobs), threads)
     run = _runner(man, ctl, controller, tuple(keys), width, threads)
-    n = len(ref)
-    pad = (-n) % CHUNK
-    stacked = ref.stacked()
-    refs = np.concatenate([stacked, np.repeat(stacked[:, -1:], pad, axis=1)], axis=1)
-    hands = np.concatenate([ref.hand.T, np.zeros((4, pad))], axis=1)
+    refs, hands = _padded_inputs(ref)
     out = []
     for start in range(0, len(jobs), width):
-        block = list(jobs[start : start + width])
-        block += [block[-1]] * (width - len(block))  # pad the last block with copies of its last run
-        x0 = np.column_stack(
-            [
-                initial_state(j.man, ctl, ref.q_d[0], controller)
-                if ref.x0 is None
-                else initial_state_from(j.man, ref.x0, controller)
-                for j in block
-            ]
-        )
-        faults = [nominal_faults(j.man, 1)[0] for j in block]
-        n_xc = x0.shape[0]
-        states = np.empty((width, n_xc, n + pad + 1))
-        y = np.empty((width, N_Y, n + pad))
-        states[:, :, 0] = x0.T
-        g = np.repeat(np.column_stack([j.gains for j in block]), CHUNK, axis=1)
-        mu = np.repeat(np.column_stack([j.mu for j in block]), CHUNK, axis=1)
-        th = np.repeat(np.column_stack([j.theta for j in block]), CHUNK, axis=1)
-        ft = np.repeat(np.column_stack(faults), CHUNK, axis=1)
-        for s in range(0, n + pad, CHUNK):
-            sl = slice(s, s + CHUNK)
-            held = (ft, g, mu, th) if s == 0 else (None, None, None, None)
-            xs, ys = run(states[:, :, s].T, np.tile(refs[:, sl], (1, width)), np.tile(hands[:, sl], (1, width)), *held)
-            states[:, :, s + 1 : s + CHUNK + 1] = xs.reshape(n_xc, width, CHUNK).transpose(1, 0, 2)
-            y[:, :, sl] = ys.reshape(N_Y, width, CHUNK).transpose(1, 0, 2)
-        for b, job in enumerate(block[: min(width, len(jobs) - start)]):
-            if not (np.all(np.isfinite(states[b, :, : n + 1])) and np.all(np.isfinite(y[b, :, :n]))):
-                raise ValueError(
-                    f"arm {job.arm} went non-finite with {controller.name} in {job.meta.get('experiment')} "
-                    f"({ {k: v for k, v in job.meta.items() if k != 'overrides'} })"
-                )
-            res = _result(
-                controller,
-                ref,
-                states[b, :, :n].T,
-                y[b, :, :n].T,
-                job.gains,
-                job.mu,
-                np.tile(faults[b], (n, 1)),
-                {**job.meta, "arm": job.arm},
-            )
-            out.append(res if reduce is None else reduce(job, res))
+        out += _run_block(run, ctl, controller, ref, refs, hands, list(jobs[start : start + width]), width, reduce)
     return out
+
+
+def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, reduce) -> list:
+    """The results (or ``reduce(job, result)``) of the jobs of one block of at most ``width`` runs."""
+    n = len(ref)
+    n_pad = refs.shape[1]
+    count = len(block)
+    block = block + [block[-1]] * (width - count)  # pad the last block with copies of its last run
+    x0 = np.column_stack(
+        [
+            initial_state(j.man, ctl, ref.q_d[0], controller)
+            if ref.x0 is None
+            else initial_state_from(j.man, ref.x0, controller)
+            for j in block
+        ]
+    )
+    faults = [nominal_faults(j.man, 1)[0] for j in block]
+    n_xc = x0.shape[0]
+    states = np.empty((width, n_xc, n_pad + 1))
+    y = np.empty((width, N_Y, n_pad))
+    states[:, :, 0] = x0.T
+    g = np.repeat(np.column_stack([j.gains for j in block]), CHUNK, axis=1)
+    mu = np.repeat(np.column_stack([j.mu for j in block]), CHUNK, axis=1)
+    th = np.repeat(np.column_stack([j.theta for j in block]), CHUNK, axis=1)
+    ft = np.repeat(np.column_stack(faults), CHUNK, axis=1)
+    for s in range(0, n_pad, CHUNK):
+        sl = slice(s, s + CHUNK)
+        held = (ft, g, mu, th) if s == 0 else (None, None, None, None)
+        xs, ys = run(states[:, :, s].T, np.tile(refs[:, sl], (1, width)), np.tile(hands[:, sl], (1, width)), *held)
+        states[:, :, s + 1 : s + CHUNK + 1] = xs.reshape(n_xc, width, CHUNK).transpose(1, 0, 2)
+        y[:, :, sl] = ys.reshape(N_Y, width, CHUNK).transpose(1, 0, 2)
+    out = []
+    for b, job in enumerate(block[:count]):
+        if not (np.all(np.isfinite(states[b, :, : n + 1])) and np.all(np.isfinite(y[b, :, :n]))):
+            raise ValueError(
+                f"arm {job.arm} went non-finite with {controller.name} in {job.meta.get('experiment')} "
+                f"({ {k: v for k, v in job.meta.items() if k != 'overrides'} })"
+            )
+        res = _result(
+            controller,
+            ref,
+            states[b, :, :n].T,
+            y[b, :, :n].T,
+            job.gains,
+            job.mu,
+            np.tile(faults[b], (n, 1)),
+            {**job.meta, "arm": job.arm},
+        )
+        out.append(res if reduce is None else reduce(job, res))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Shared:
+    """What every block of an ensemble on Dask shares: sent to each worker once."""
+
+    man: Manipulator
+    ctl: Controllers
+    exp: Experiments
+    keys: tuple[str, ...]
+    threads: int
+
+
+def _reduce(exp: Experiments, job: Job, res) -> object:
+    """A run's record (a paper run) or its RMS tip error (a draw of C5's model-error sweep)."""
+    if job.meta["kind"] == "run":
+        return experiments.report(res, exp)
+    return experiments.compute_metrics(res, exp)["rms_error_mm"]
+
+
+def _block_task(shared: _Shared, ref, controller: str, block: list, width: int) -> list:
+    """One Dask task: a block of runs of one controller and experiment, reduced (runs on a worker,
+    whose compiled function for the controller and width is built or loaded once)."""
+    ctrl = get_controller(controller)
+    run = _runner(shared.man, shared.ctl, ctrl, shared.keys, width, shared.threads)
+    refs, hands = _padded_inputs(ref)
+    return _run_block(run, shared.ctl, ctrl, ref, refs, hands, block, width, functools.partial(_reduce, shared.exp))
+
+
+class _Completed:
+    """The futures of a client as they complete, with a length (for a progress bar)."""
+
+    def __init__(self, futures):
+        self.futures = futures
+
+    def __len__(self):
+        return len(self.futures)
+
+    def __iter__(self):
+        import distributed
+
+        for done in distributed.as_completed(self.futures):
+            done.result()  # a task's error is raised here, at once
+            yield done
 
 
 def _meta(experiment: str, period_s, gain_scale: float = 1.0, model_error: float = 1.0) -> dict:
@@ -282,10 +345,14 @@ def ensemble_evidence(
     budget: Budget = Budget(),
     keys: Sequence[str] | None = None,
     progress: Callable | None = None,
+    client=None,
 ) -> list[tuple[list[dict], list[dict]]]:
     """``(records, sweeps)`` of every arm for :func:`pbsm.scenarios.claims.evaluate` (see the module's budget).
 
-    ``progress`` wraps the list of batched tasks (one per controller and experiment).
+    ``progress`` wraps the list of batched tasks (one per controller and experiment; on Dask one per
+    block of ``budget.width`` runs).  With a ``distributed.Client`` (:func:`pbsm.scenarios.distributed.cluster`)
+    every block of runs is a task on its workers: the parameter sets go to each worker once, and a
+    worker builds or loads each controller's compiled function once; the results are the local ones.
     """
     keys = tuple(plant_parameters(man) if keys is None else keys)
     scales = np.geomspace(1.0, exp.claims.gain_scale_low, budget.gain_scales)
@@ -295,32 +362,34 @@ def ensemble_evidence(
     tasks = []
     for c in PAPER_CONTROLLERS:
         for e, _, p in (r for r in experiments.runs_of_the_paper(exp) if r[1] == c):
-            tasks.append((c, e, p))
+            ctrl = get_controller(c)
+            jobs = []
+            variants = [("run", 1.0, mu_nominal)]
+            if c in claims.PID and (e == "step" or (e == "circle" and p == exp.circle.period_slow_s)):
+                variants += [("run", float(g), mu_nominal) for g in scales[1:]]
+            if c in claims.PBSMC and e == "circle" and p == exp.circle.period_slow_s:
+                variants += [("sweep", 1.0, mus[:, k]) for k in range(mus.shape[1])]
+            for i, arm in enumerate(arms):
+                for kind, g, mu in variants:
+                    gains = np.asarray(ctrl.parameters(ctl, T, None, g), dtype=float)
+                    meta = {**_meta(e, p, g), "kind": kind}
+                    jobs.append(
+                        Job(i, arm, np.asarray(theta[i], dtype=float), gains, np.asarray(mu, dtype=float), meta)
+                    )
+            tasks.append((ctrl, e, p, jobs))
+    if client is None:
+        reduce = functools.partial(_reduce, exp)
+        results = {}
+        for ctrl, e, p, jobs in progress(tasks) if progress is not None else tasks:
+            ref = experiments.reference(e, man, exp, p)
+            results[(ctrl.name, e, p)] = run_jobs(man, ctl, ctrl, ref, jobs, keys, budget.width, budget.threads, reduce)
+    else:
+        results = _on_client(client, man, ctl, exp, keys, budget, tasks, progress)
     records: list[list[dict]] = [[] for _ in arms]
     sweeps: list[list[dict]] = [[] for _ in arms]
-    for c, e, p in progress(tasks) if progress is not None else tasks:
-        ctrl = get_controller(c)
-        ref = experiments.reference(e, man, exp, p)
-        jobs = []
-        variants = [("run", 1.0, mu_nominal)]
-        if c in claims.PID and (e == "step" or (e == "circle" and p == exp.circle.period_slow_s)):
-            variants += [("run", float(g), mu_nominal) for g in scales[1:]]
-        if c in claims.PBSMC and e == "circle" and p == exp.circle.period_slow_s:
-            variants += [("sweep", 1.0, mus[:, k]) for k in range(mus.shape[1])]
-        for i, arm in enumerate(arms):
-            for kind, g, mu in variants:
-                gains = np.asarray(ctrl.parameters(ctl, T, None, g), dtype=float)
-                meta = {**_meta(e, p, g), "kind": kind}
-                jobs.append(Job(i, arm, np.asarray(theta[i], dtype=float), gains, np.asarray(mu, dtype=float), meta))
-
-        def reduce(job, res):
-            if job.meta["kind"] == "run":
-                return experiments.report(res, exp)
-            return experiments.compute_metrics(res, exp)["rms_error_mm"]
-
-        results = run_jobs(man, ctl, ctrl, ref, jobs, keys, budget.width, budget.threads, reduce)
+    for ctrl, e, p, jobs in tasks:
         per_arm_sweep: dict[int, list[float]] = {}
-        for job, value in zip(jobs, results, strict=True):
+        for job, value in zip(jobs, results[(ctrl.name, e, p)], strict=True):
             if job.meta["kind"] == "run":
                 records[job.arm].append(value)
             else:
@@ -336,6 +405,27 @@ def ensemble_evidence(
                 }
             )
     return list(zip(records, sweeps, strict=True))
+
+
+def _on_client(client, man, ctl, exp, keys, budget: Budget, tasks, progress) -> dict:
+    """The reduced results of every task's jobs, ``{(controller, experiment, period): [...]}``, computed
+    as one Dask task per block of runs (the blocks of :func:`run_jobs`, so the results are its own)."""
+    shared = client.scatter(_Shared(man, ctl, exp, keys, budget.threads), broadcast=True)
+    futures, where = [], []
+    for ctrl, e, p, jobs in tasks:
+        ref = client.scatter(experiments.reference(e, man, exp, p), broadcast=True)
+        width = _width(budget.width, len(jobs), budget.threads)
+        for start in range(0, len(jobs), width):
+            block = list(jobs[start : start + width])
+            futures.append(client.submit(_block_task, shared, ref, ctrl.name, block, width, pure=False))
+            where.append((ctrl.name, e, p))
+    done = _Completed(futures)
+    for _ in progress(done) if progress is not None else done:
+        pass
+    results: dict = {key: [] for key in dict.fromkeys(where)}
+    for key, part in zip(where, client.gather(futures), strict=True):
+        results[key] += part
+    return results
 
 
 # --------------------------------------------------------------------------- statistics
@@ -414,6 +504,7 @@ def ensemble_claims(
     nominal: Sequence[claims.Verdict] | None = None,
     progress: Callable | None = None,
     top: int = 5,
+    client=None,
 ) -> dict:
     """Judge every claim on ``n`` drawn arms: the document of :func:`pbsm.scenarios.claims.claims_json` with,
     per claim, ``ensemble`` ``{"n", "holds", "undecided", "holds_fraction", "ci95", "holds_per_arm",
@@ -421,13 +512,14 @@ def ensemble_claims(
     apart and left out of ``n``; ``values``: every value the rule read, on each of ``arms``) and
     ``drivers`` (the ``top`` ones of :func:`drivers`), and a top-level ``ensemble`` record of the
     draw (parameters, seed, budget).  ``nominal`` (default: :func:`pbsm.scenarios.claims.nominal_claims`) gives
-    the nominal arm's values and verdicts."""
+    the nominal arm's values and verdicts.  With ``client`` the arms' runs are tasks on its Dask
+    workers (:func:`ensemble_evidence`)."""
     keys = plant_parameters(man)
     theta, arms = draw_arms(man, n, seed, keys)
     if nominal is None:
         nominal = claims.nominal_claims(man, ctl, exp, progress)
     try:
-        evidence = ensemble_evidence(man, ctl, exp, theta, arms, budget, keys, progress)
+        evidence = ensemble_evidence(man, ctl, exp, theta, arms, budget, keys, progress, client)
     except ValueError as err:  # a run that went non-finite: name the draw
         raise ValueError(f"draw of seed {seed}: {err}") from None
     per_arm = []

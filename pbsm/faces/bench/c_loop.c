@@ -1,8 +1,14 @@
 /* The generated closed-loop step (closed_loop_step_method2) iterated by a pure C loop, no Python.
  *
- *   c_loop INPUT OUTPUT     INPUT: doubles N, xc[20], gains[6], mu[19], then per step ref[8],
- *                           hand[4], fault[13]
- *                           OUTPUT: doubles xc after N steps, then the wall time in seconds
+ *   c_loop INPUT OUTPUT [record]
+ *     INPUT: doubles N, xc[NX], gains[6], mu[19], then per step ref[8], hand[4], fault[13]
+ *     OUTPUT: doubles xc after N steps, the wall time in seconds, and with "record" the closed-loop
+ *     state after every step (N x NX) and every step's outputs y (N x NY)
+ *
+ * With "record" every step writes its state and outputs into arrays of the whole run (allocated and
+ * touched before the clock starts), as pbsm's Result holds them; without it the state is copied
+ * back and the outputs are overwritten each step (the kernel alone).  NX and NY (the sizes of the
+ * closed-loop state and of the outputs) come from the build (-D).
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -11,7 +17,6 @@
 
 #include "bench_loop.h"
 
-#define NX 22 /* the closed-loop state of method 2: plant 12, a(k-1), a(k-2), q_prev, dq_prev, rejected */
 #define NMU 19
 #define NSTEP 25 /* ref 8, hand 4, fault 13 */
 
@@ -20,34 +25,56 @@ int main(int argc, char **argv) {
   static casadi_real *res[closed_loop_step_method2_SZ_RES];
   static casadi_int iw[closed_loop_step_method2_SZ_IW + 1];
   static casadi_real w[closed_loop_step_method2_SZ_W + 1];
-  double head[1 + NX + 6 + NMU], x[NX], x_next[NX], y[32];
-  double *steps;
+  double head[1 + NX + 6 + NMU], x[NX], x_next[NX], y[NY];
+  double *steps, *states = NULL, *ys = NULL;
   long n, k;
+  int record;
   struct timespec t0, t1;
   FILE *in, *out;
-  if (argc != 3) {
-    fprintf(stderr, "usage: c_loop INPUT OUTPUT\n");
+  if (argc < 3 || argc > 4 || (argc == 4 && strcmp(argv[3], "record") != 0)) {
+    fprintf(stderr, "usage: c_loop INPUT OUTPUT [record]\n");
     return 2;
   }
+  record = argc == 4;
   in = fopen(argv[1], "rb");
   if (!in || fread(head, sizeof head, 1, in) != 1) return 1;
   n = (long)head[0];
   steps = malloc(sizeof(double) * NSTEP * (size_t)n);
   if (!steps || fread(steps, sizeof(double) * NSTEP, (size_t)n, in) != (size_t)n) return 1;
   fclose(in);
+  if (record) {
+    states = malloc(sizeof(double) * NX * (size_t)n);
+    ys = malloc(sizeof(double) * NY * (size_t)n);
+    if (!states || !ys) return 1;
+    memset(states, 0, sizeof(double) * NX * (size_t)n);
+    memset(ys, 0, sizeof(double) * NY * (size_t)n);
+  }
   memcpy(x, head + 1, sizeof x);
   arg[4] = head + 1 + NX;
   arg[5] = head + 1 + NX + 6;
   res[0] = x_next;
   res[1] = y;
   clock_gettime(CLOCK_MONOTONIC, &t0);
-  for (k = 0; k < n; k++) {
-    arg[0] = x;
-    arg[1] = steps + NSTEP * k;
-    arg[2] = steps + NSTEP * k + 8;
-    arg[3] = steps + NSTEP * k + 12;
-    if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
-    memcpy(x, x_next, sizeof x);
+  if (record) {
+    for (k = 0; k < n; k++) {
+      arg[0] = k == 0 ? x : states + NX * (k - 1);
+      arg[1] = steps + NSTEP * k;
+      arg[2] = steps + NSTEP * k + 8;
+      arg[3] = steps + NSTEP * k + 12;
+      res[0] = states + NX * k;
+      res[1] = ys + NY * k;
+      if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
+    }
+    memcpy(x, states + NX * (n - 1), sizeof x);
+  } else {
+    for (k = 0; k < n; k++) {
+      arg[0] = x;
+      arg[1] = steps + NSTEP * k;
+      arg[2] = steps + NSTEP * k + 8;
+      arg[3] = steps + NSTEP * k + 12;
+      if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
+      memcpy(x, x_next, sizeof x);
+    }
   }
   clock_gettime(CLOCK_MONOTONIC, &t1);
   out = fopen(argv[2], "wb");
@@ -55,7 +82,13 @@ int main(int argc, char **argv) {
   double wall = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
   fwrite(x, sizeof x, 1, out);
   fwrite(&wall, sizeof wall, 1, out);
+  if (record) {
+    fwrite(states, sizeof(double) * NX, (size_t)n, out);
+    fwrite(ys, sizeof(double) * NY, (size_t)n, out);
+  }
   fclose(out);
   free(steps);
+  free(states);
+  free(ys);
   return 0;
 }

@@ -42,7 +42,7 @@ def build(nm: NumpyModel) -> SimpleNamespace:
             c, p_ref = f.controller(c, x, ref, gains, mu)
             return (f.plant_step(x, p_ref, hd), c), jnp.stack([r[0], r[1]])
 
-        carry = (tuple(x0[i] for i in range(12)), tuple(c0[i] for i in range(8)))
+        carry = (tuple(x0[i] for i in range(12)), tuple(c0[i] for i in range(10)))
         (x, _), tips = lax.scan(body, carry, (refs, hand))
         return tips, jnp.stack(x)
 

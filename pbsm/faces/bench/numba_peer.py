@@ -41,7 +41,7 @@ def build(nm: NumpyModel) -> SimpleNamespace:
     @numba.njit
     def loop(x0, c0, refs, hand, gains, mu, tips):
         x = (x0[0], x0[1], x0[2], x0[3], x0[4], x0[5], x0[6], x0[7], x0[8], x0[9], x0[10], x0[11])
-        c = (c0[0], c0[1], c0[2], c0[3], c0[4], c0[5], c0[6], c0[7])
+        c = (c0[0], c0[1], c0[2], c0[3], c0[4], c0[5], c0[6], c0[7], c0[8], c0[9])
         for k in range(tips.shape[0]):
             r = tip(x)
             tips[k, 0], tips[k, 1] = r[0], r[1]

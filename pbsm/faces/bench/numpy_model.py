@@ -44,6 +44,8 @@ class NumpyModel:
         self.res = 2 * math.pi / man.sensor.encoder_counts_per_rev
         self.alpha = math.exp(-2 * math.pi * ctl.estimation.velocity_filter_hz * self.T)
         self.p_m = ctl.delta_p.mean_pressure_bar
+        self.max_step = man.sensor.max_joint_speed_rad_s * self.T  # the encoder's plausibility bound (rad)
+        self.max_rejected = man.sensor.max_rejected_samples
 
     # ------------------------------------------------------------------ kinematics and dynamics
     def tip(self, q):
@@ -155,10 +157,16 @@ class NumpyModel:
 
     # ------------------------------------------------------------------ method 2
     def controller(self, c, x, ref):
-        """One sample of method 2: new controller state ``c`` = [a1, a2, q_prev, dq_prev] and ``p_ref``."""
+        """One sample of method 2: new controller state ``c`` = [a1, a2, q_prev, dq_prev, rejected] and ``p_ref``."""
         kp, ki, kd, lam, limit, T = self.gains
-        a1, a2, q_prev, dq_prev = c[0:2], c[2:4], c[4:6], c[6:8]
+        a1, a2, q_prev, dq_prev, rejected = c[0:2], c[2:4], c[4:6], c[6:8], c[8:10]
         q_m = self.res * np.floor(x[0:2] * (1.0 / self.res) + 0.5)
+        # the encoder's plausibility check: an implausible jump is replaced by the prediction
+        implausible = np.abs(q_m - q_prev) > self.max_step
+        count = np.where(implausible, rejected + 1, 0.0)
+        persistent = count > self.max_rejected
+        q_m = np.where(implausible & ~persistent, q_prev + T * dq_prev, q_m)
+        rejected = np.where(persistent, 0.0, count)
         dq_m = self.alpha * dq_prev + (1 - self.alpha) * (q_m - q_prev) / T
         sigma = (ref[0:2] - q_m) + lam * (ref[2:4] - dq_m)  # eq. (19)
         den = kd + kp * T + ki * T**2
@@ -178,7 +186,7 @@ class NumpyModel:
         p_ref = np.clip(
             self.p_m + np.array([dp[0], -dp[0], dp[1], -dp[1]]), self.pn.min_pressure_bar, self.pn.max_pressure_bar
         )
-        return np.concatenate([a, a1, q_m, dq_m]), p_ref
+        return np.concatenate([a, a1, q_m, dq_m, rejected]), p_ref
 
 
 def scalar_constants(nm: NumpyModel) -> dict:
@@ -248,4 +256,6 @@ def scalar_constants(nm: NumpyModel) -> dict:
         "alpha": nm.alpha,
         "p_m": nm.p_m,
         "min_gain": nm.ctl.delta_p.min_torque_gain_N_m_bar,
+        "max_step": nm.max_step,
+        "max_rejected": float(nm.max_rejected),
     }

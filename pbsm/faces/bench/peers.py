@@ -16,7 +16,6 @@ from pbsm import compile
 from pbsm.control import controllers
 from pbsm.faces.bench.numpy_model import NumpyModel
 from pbsm.scenarios import simulate
-from pbsm.scenarios.simulate import N_XC
 
 HERE = Path(__file__).resolve().parent
 
@@ -30,9 +29,7 @@ class Case:
         self.gains = np.array(controllers.controller_gains(self.spec, ctl, man.sampling.period_s))
         self.mu = np.asarray(mu, dtype=float)
         self.xc0_loop = simulate.initial_state(man, ctl, ref.q_d[0])  # pbsm's closed-loop state
-        # the peers' state: the same without the counts of implausible encoder readings (the last block),
-        # which stay zero in these runs, so the peers leave the plausibility check out
-        self.xc0 = self.xc0_loop[: simulate.state_layout(self.spec).offset("rejected")]
+        self.xc0 = self.xc0_loop  # the peers' state: the same layout (plant, a(k-1), a(k-2), q_prev, dq_prev, rejected)
         self.refs = ref.stacked()
         self.numpy = NumpyModel(man, ctl, self.gains, self.mu)
 
@@ -108,7 +105,7 @@ def python_control(case: Case, n: int):
         lambda t, c, u, params: nm.controller(c, u[0:12], u[12:20])[1],
         inputs=xs + refs,
         outputs=pref,
-        states=8,
+        states=10,
         dt=T,
         name="method2",
     )
@@ -132,6 +129,8 @@ def c_loop_build(case: Case, workdir: Path) -> Path:
         cc,
         *[f for f in compile.CFLAGS if f not in ("-fPIC", "-shared")],
         "-D_POSIX_C_SOURCE=199309L",
+        f"-DNX={step.size1_out(0)}",
+        f"-DNY={step.size1_out(1)}",
         f"-I{workdir}",
         str(HERE / "c_loop.c"),
         str(workdir / "bench_loop.c"),
@@ -143,22 +142,29 @@ def c_loop_build(case: Case, workdir: Path) -> Path:
     return exe
 
 
-def c_loop_run(case: Case, n: int, exe: Path):
-    """Run the built C loop over ``n`` samples; returns its own timing of the loop and the final state."""
+def c_loop_run(case: Case, n: int, exe: Path, record: bool = False):
+    """Run the built C loop over ``n`` samples; returns its own timing of the loop and the final state,
+    and with ``record`` (every step's state and outputs stored, as pbsm's Result holds them) also the
+    states after each step ``(n, NX)`` and the outputs ``(n, NY)``."""
     workdir = exe.parent
     head = np.concatenate([[n], case.xc0_loop, case.gains, case.mu])
     faults = simulate.nominal_faults(case.man, n).T
     steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
     inp, outp = workdir / "in.bin", workdir / "out.bin"
     np.concatenate([head, steps.ravel()]).astype(np.float64).tofile(inp)
-    subprocess.run([str(exe), str(inp), str(outp)], check=True)
+    subprocess.run([str(exe), str(inp), str(outp), *(["record"] if record else [])], check=True)
     data = np.fromfile(outp)
-    return float(data[N_XC]), data[:N_XC]
+    nx = case.xc0_loop.size
+    wall, final = float(data[nx]), data[:nx]
+    if not record:
+        return wall, final
+    states = data[nx + 1 : nx + 1 + n * nx].reshape(n, nx)
+    return wall, final, states, data[nx + 1 + n * nx :].reshape(n, -1)
 
 
-def c_loop(case: Case, n: int, workdir: Path):
+def c_loop(case: Case, n: int, workdir: Path, record: bool = False):
     """The generated closed-loop step iterated by ``pbsm/faces/bench/c_loop.c`` (no Python in the loop)."""
-    return c_loop_run(case, n, c_loop_build(case, workdir))
+    return c_loop_run(case, n, c_loop_build(case, workdir), record)
 
 
 def batch_model_errors(case: Case, runs: int, rng: np.random.Generator) -> np.ndarray:

@@ -32,7 +32,7 @@ def _ahead(r, peer, what):
 
 TARGETS = {
     "pbsm-compiled realtime factor >= 1000": lambda r: r["implementations"]["pbsm-compiled"]["realtime_factor"] >= 1000,
-    "pbsm-compiled within 1.1x of the C loop": lambda r: r["ratios"]["pbsm_over_c_loop"] <= 1.1,
+    "pbsm-compiled within 1.1x of the C loop (recording, as pbsm)": lambda r: r["ratios"]["pbsm_over_c_loop"] <= 1.1,
     "pbsm-compiled ahead of numba (10 s run)": lambda r: _ahead(r, "numba", "single"),
     "pbsm-compiled ahead of numba (batch)": lambda r: _ahead(r, "numba", "batch"),
     "pbsm-compiled ahead of jax (10 s run)": lambda r: _ahead(r, "jax", "single"),
@@ -104,7 +104,8 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
     say("pbsm-compiled, " + ", ".join(fast) + (", " if fast else "") + "C loop (alternating rounds)")
     single = {"pbsm-compiled": lambda: peers.pbsm_run(case, n_full, True)}
     single.update({name: (lambda p=p: p.run(n_full)) for name, p in fast.items()})
-    single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe)
+    single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe, record=True)[:2]
+    single["c-kernel"] = lambda: peers.c_loop_run(case, n_full, exe)
     timed = _rounds(single, 3 if quick else 9)
     tips_ref = timed["pbsm-compiled"][1]
     impl = {"pbsm-compiled": (timed["pbsm-compiled"][0], duration, tips_ref)}
@@ -140,14 +141,19 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
     rec["agree_within_0_1_mm"] = all(v["max_tip_deviation_mm"] < 0.1 for v in rec["implementations"].values())
 
     # the C loop's state after n steps is the Python loop's sample n
-    c_wall, final = timed["c-loop"]
+    # the C loop's state after n steps is the Python loop's sample n; "c_loop" records every step's
+    # state and outputs, as pbsm's Result holds them (the like-for-like loop), "c_kernel" keeps only
+    # the last state (the generated step alone)
     tip_after = peers.pbsm_run(case, n_full + 1, True)[1][n_full]
-    rec["c_loop"] = {
-        "wall_s": c_wall,
-        "sim_duration_s": duration,
-        "realtime_factor": duration / c_wall,
-        "final_tip_deviation_mm": 1e3 * float(np.hypot(*(case.numpy.tip(final[:12])[0] - tip_after))),
-    }
+    for key, name in (("c_loop", "c-loop"), ("c_kernel", "c-kernel")):
+        c_wall, final = timed[name]
+        rec[key] = {
+            "wall_s": c_wall,
+            "sim_duration_s": duration,
+            "realtime_factor": duration / c_wall,
+            "records_every_step": key == "c_loop",
+            "final_tip_deviation_mm": 1e3 * float(np.hypot(*(case.numpy.tip(final[:12])[0] - tip_after))),
+        }
     say("law step in C")
     law_exe = cdemo.build(Path(tmp.name) / "pbsmc_demo")
     rec["law_step_ns"] = statistics.median(cdemo.bench(law_exe, 1, 2_000_000) for _ in range(5))
@@ -193,7 +199,10 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
             "max_final_tip_deviation_mm": 1e3 * float(np.hypot(*(tips - tips_ref).T).max()),
         }
     pbsm_single = rec["implementations"]["pbsm-compiled"]["wall_s"]
-    rec["ratios"] = {"pbsm_over_c_loop": pbsm_single / c_wall}
+    rec["ratios"] = {
+        "pbsm_over_c_loop": pbsm_single / rec["c_loop"]["wall_s"],
+        "pbsm_over_c_kernel": pbsm_single / rec["c_kernel"]["wall_s"],
+    }
     for name in fast:
         rec["ratios"][f"{name}_over_pbsm_single"] = rec["implementations"][name]["wall_s"] / pbsm_single
         rec["ratios"][f"{name}_over_pbsm_batch"] = rec["batch_peers"][name]["wall_s"] / rec["batch"]["wall_s"]

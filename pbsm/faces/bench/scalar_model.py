@@ -5,7 +5,7 @@ equations on scalars (no small arrays, which cost an allocation each in Numba an
 JAX) with the model's numbers folded in as constants.  :func:`make_functions` builds that code once
 for a given array library: the Numba peer passes ``numba.njit`` and NumPy's ufuncs, the JAX peer
 ``jax.numpy``.  States are tuples: ``x`` the 12 plant states, ``c`` the controller's
-``[a(k-1), a(k-2), q_prev, dq_prev]``.
+``[a(k-1), a(k-2), q_prev, dq_prev, rejected]`` (two each, rejected: the encoder readings replaced in a row).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
     polytropic, p_atm, fill = K["polytropic"], K["p_atm"], K["fill"]
     T, substeps, res, alpha, p_m, min_gain = K["T"], K["substeps"], K["res"], K["alpha"], K["p_m"], K["min_gain"]
     inv_res = 1.0 / res
+    max_step, max_rejected = K["max_step"], K["max_rejected"]
 
     @jit
     def soft_sign(v):
@@ -186,6 +187,14 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
         return (g - p_m * (mp + mn)) / diff + f
 
     @jit
+    def plausible(qm, q_prev, dq_prev, rejected):
+        """The encoder's plausibility check: the angle to use and the new count of rejected readings."""
+        count = where(fabs(qm - q_prev) > max_step, rejected + 1.0, 0.0)
+        persistent = count > max_rejected
+        q = where(fabs(qm - q_prev) > max_step, where(persistent, qm, q_prev + T * dq_prev), qm)
+        return q, where(persistent, 0.0, count)
+
+    @jit
     def torque_error(m, u, e0, e1, e2):
         """The controller's torque function with its error, quadratic in the contraction's offset ``u``."""
         return (1 + e0 + e1 * u + e2 * u * u) * m
@@ -194,8 +203,8 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
     def controller(c, x, ref, gains, mu):
         """One sample of method 2: the new controller state and the four set points."""
         kp, ki, kd, lam, limit = gains[0], gains[1], gains[2], gains[3], gains[4]
-        qm0 = res * floor(x[0] * inv_res + 0.5)
-        qm1 = res * floor(x[1] * inv_res + 0.5)
+        qm0, rej0 = plausible(res * floor(x[0] * inv_res + 0.5), c[4], c[6], c[8])
+        qm1, rej1 = plausible(res * floor(x[1] * inv_res + 0.5), c[5], c[7], c[9])
         dqm0 = alpha * c[6] + (1 - alpha) * (qm0 - c[4]) / T
         dqm1 = alpha * c[7] + (1 - alpha) * (qm1 - c[5]) / T
         f0, a0 = law((ref[0] - qm0) + lam * (ref[2] - dqm0), c[0], c[2], kp, ki, kd, lam, limit)  # eq. (19)
@@ -217,6 +226,6 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
             fmin(fmax(p_m + dp1, p_min), p_max),
             fmin(fmax(p_m - dp1, p_min), p_max),
         )
-        return (a0, a1, c[0], c[1], qm0, qm1, dqm0, dqm1), p_ref
+        return (a0, a1, c[0], c[1], qm0, qm1, dqm0, dqm1, rej0, rej1), p_ref
 
     return SimpleNamespace(tip=tip, controller=controller, plant_step=plant_step, ode=ode)
