@@ -1,4 +1,5 @@
-"""Shared fixtures: the default parameter sets and a seeded random generator.
+"""Shared fixtures: the default parameter sets and a seeded random generator; helpers for the command
+line and for a plug-in installed as a package would install it.
 
 nbval runs the notebooks (``pytest tests notebooks``) with the inline backend whatever MPLBACKEND the
 caller has set: the stored outputs hold the inline figures (``image/png`` and the ``<Figure ...>`` text
@@ -9,6 +10,7 @@ the kernels.
 import os
 import subprocess
 import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -49,3 +51,27 @@ def assert_one_line_error(proc, needle):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def install_plugin(folder, module: str, name: str) -> dict:
+    """A proportional controller ``name`` on Delta-p as the installed package ``module`` in ``folder``:
+    its module, and the dist-info that names it in the entry-point group ``pbsm.control.controllers``.
+    Returns the environment in which a subprocess finds it."""
+    (folder / f"{module}.py").write_text(
+        textwrap.dedent(
+            f"""
+            from pbsm.control.controllers import Controller, ControllerOutput
+
+            def _build(io):
+                dp = io.model.gravity_delta_p(io.q) + io.param("kp") * (io.q_d - io.q)
+                return ControllerOutput(dp=dp, state_next=io.state)
+
+            controller = Controller({name!r}, _build, state_size=0, param_names=("kp",), defaults=(2.0,))
+            """
+        )
+    )
+    dist = folder / f"{module}-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module.replace('_', '-')}\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(f"[pbsm.control.controllers]\n{name} = {module}:controller\n")
+    return {**os.environ, "PYTHONPATH": str(folder)}

@@ -1,15 +1,13 @@
 """The controller tick: one path from encoder to valves for the simulation and the generated C."""
 
-import os
 import re
 import subprocess
 import sys
-import textwrap
 
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import assert_one_line_error, run_pbsm
+from conftest import assert_one_line_error, install_plugin, run_pbsm
 
 from pbsm import compile
 from pbsm.control import controller_tick, controllers
@@ -155,30 +153,13 @@ def test_a_users_controller_gets_its_tick(man, ctl, rng, tmp_path, user_pi):
 
 
 def test_codegen_cli_finds_an_entry_point_plug_in_and_the_users_arm(tmp_path):
-    (tmp_path / "my_tick_p.py").write_text(
-        textwrap.dedent(
-            """
-            from pbsm.control.controllers import Controller, ControllerOutput
-
-            def _build(io):
-                dp = io.model.gravity_delta_p(io.q) + io.param("kp") * (io.q_d - io.q)
-                return ControllerOutput(dp=dp, state_next=io.state)
-
-            controller = Controller("ep-tick", _build, state_size=0, param_names=("kp",), defaults=(2.0,))
-            """
-        )
-    )
-    dist = tmp_path / "my_tick_p-1.0.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-tick-p\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text("[pbsm.control.controllers]\nep-tick = my_tick_p:controller\n")
+    env = install_plugin(tmp_path, "my_tick_p", "ep-tick")
     (tmp_path / "arm.toml").write_text(
         '[sampling]\nperiod_s = { value = 0.002, unit = "s", source = "user", note = "500 Hz" }\n'
     )
     (tmp_path / "ctl.toml").write_text(
         '[method2]\nkp = { value = 3.0, unit = "bar/rad", source = "user", note = "stiffer" }\n'
     )
-    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     out = tmp_path / "gen"
     cmd = [sys.executable, "-m", "pbsm.faces.cli", "codegen", "--out", str(out)]
     cmd += ["--model", str(tmp_path / "arm.toml"), "--controllers", str(tmp_path / "ctl.toml")]

@@ -5,8 +5,8 @@ import json
 import pytest
 from conftest import assert_one_line_error, run_pbsm
 
-from pbsm.faces import cli
 from pbsm import params
+from pbsm.faces import cli
 from pbsm.scenarios import distributed, ensembles, simulate, sweep
 
 

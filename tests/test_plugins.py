@@ -1,13 +1,12 @@
 """Controllers as plug-ins: the interface, the registry, entry points, and caches keyed by the controller."""
 
-import os
 import subprocess
 import sys
-import textwrap
 
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import install_plugin
 
 from pbsm.control import controllers
 from pbsm.control.controllers import Controller, ControllerOutput
@@ -130,24 +129,7 @@ def test_bad_controller_outputs_and_params():
 
 
 def test_entry_point_plug_in_is_found_by_the_cli(tmp_path):
-    (tmp_path / "my_pbsm_pd.py").write_text(
-        textwrap.dedent(
-            """
-            from pbsm.control.controllers import Controller, ControllerOutput
-
-            def _build(io):
-                dp = io.model.gravity_delta_p(io.q) + io.param("kp") * (io.q_d - io.q)
-                return ControllerOutput(dp=dp, state_next=io.state)
-
-            controller = Controller("ep-p", _build, state_size=0, param_names=("kp",), defaults=(2.0,))
-            """
-        )
-    )
-    dist = tmp_path / "my_pbsm_pd-1.0.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-pbsm-pd\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text("[pbsm.control.controllers]\nep-p = my_pbsm_pd:controller\n")
-    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env = install_plugin(tmp_path, "my_pbsm_pd", "ep-p")
     cmd = [sys.executable, "-m", "pbsm.faces.cli", "run", "step", "--controller", "ep-p"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr

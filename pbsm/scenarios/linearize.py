@@ -48,6 +48,7 @@ import casadi as ca
 import control
 import numpy as np
 
+from pbsm.control import controller_tick
 from pbsm.control.controllers import (
     MU,
     Controller,
@@ -251,8 +252,7 @@ def _loop_map(man: Manipulator, ctl: Controllers, controller: str) -> ca.Functio
     x, state, q_prev, dq_prev = parts["plant"], parts["controller"], parts["q_prev"], parts["dq_prev"]
     T = man.sampling.period_s
     q_m = x[plant.Q] + n_q
-    alpha = math.exp(-2 * math.pi * ctl.estimation.velocity_filter_hz * T)
-    dq_m = alpha * dq_prev + (1 - alpha) * (q_m - q_prev) * (1.0 / T)
+    dq_m = controller_tick.velocity_estimate(man, ctl, q_m, q_prev, dq_prev)  # the tick's own filter
     ref = ca.vertcat(q_d, ca.DM.zeros(2), arm.forward_kinematics(man.arm)(q_d), ca.DM.zeros(2))
     dp, state_next = _controller(spec, man, ctl, q_m, dq_m, ref, state, gains, mu)
     u = dp + w
