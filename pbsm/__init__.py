@@ -19,36 +19,63 @@ Examples
 ((11000,), (11000, 2))
 """
 
-from pbsm.control.controller_tick import controller_tick
-from pbsm.control.controllers import (
-    CONTROLLERS,
-    PAPER_CONTROLLERS,
-    Controller,
-    ControllerIO,
-    ControllerModel,
-    ControllerOutput,
-    available_controllers,
-    get_controller,
-    register,
-    unregister,
-)
-from pbsm.control.pbsmc import PBSMC
-from pbsm.params import (
-    Controllers,
-    Experiments,
-    Manipulator,
-    ParameterSets,
-    apply_overrides,
-    load_controllers,
-    load_experiments,
-    load_manipulator,
-    override,
-    provenance_table,
-)
-from pbsm.scenarios.experiments import EXPERIMENTS, compute_metrics, reference, report, run, run_all
-from pbsm.scenarios.linearize import linearize
-from pbsm.scenarios.simulate import Result, simulate, simulate_batch
-from pbsm.scenarios.trajectories import Reference
+import importlib
+
+_WHERE = {
+    "controller_tick": "pbsm.control.controller_tick",
+    **dict.fromkeys(
+        (
+            "CONTROLLERS",
+            "PAPER_CONTROLLERS",
+            "Controller",
+            "ControllerIO",
+            "ControllerModel",
+            "ControllerOutput",
+            "available_controllers",
+            "get_controller",
+            "register",
+            "unregister",
+        ),
+        "pbsm.control.controllers",
+    ),
+    "PBSMC": "pbsm.control.pbsmc",
+    **dict.fromkeys(
+        (
+            "Controllers",
+            "Experiments",
+            "Manipulator",
+            "ParameterSets",
+            "apply_overrides",
+            "load_controllers",
+            "load_experiments",
+            "load_manipulator",
+            "override",
+            "provenance_table",
+        ),
+        "pbsm.params",
+    ),
+    **dict.fromkeys(
+        ("EXPERIMENTS", "compute_metrics", "reference", "report", "run", "run_all"), "pbsm.scenarios.experiments"
+    ),
+    "linearize": "pbsm.scenarios.linearize",
+    **dict.fromkeys(("Result", "simulate", "simulate_batch"), "pbsm.scenarios.simulate"),
+    "Reference": "pbsm.scenarios.trajectories",
+}
+"""Where each public name lives: imported on first use (``import pbsm`` itself loads nothing heavy, so
+the ``pbsm`` command answers Ctrl-C and bad arguments before CasADi is loaded)."""
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'pbsm' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_WHERE[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_WHERE})
+
 
 __version__ = "0.2.0"
 

@@ -1,0 +1,24 @@
+"""The public surface of ``import pbsm``: every name of ``__all__`` resolves, and importing the package
+(or the command line's module) loads nothing heavy until a name is used."""
+
+import subprocess
+import sys
+
+import pytest
+
+import pbsm
+
+
+def test_every_public_name_resolves():
+    for name in pbsm.__all__:
+        assert getattr(pbsm, name) is not None
+    assert set(dir(pbsm)) >= set(pbsm.__all__)
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        pbsm.nope  # noqa: B018
+
+
+@pytest.mark.parametrize("module", ["pbsm", "pbsm.faces.cli"])
+def test_importing_loads_neither_casadi_nor_numpy(module):
+    code = f"import sys, {module}; print('casadi' in sys.modules, 'numpy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]
