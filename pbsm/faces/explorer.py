@@ -284,7 +284,7 @@ def draw(axes: Mapping, runs: dict, baseline: dict | None = None, ctl: Controlle
         ax.set_xlim(0.0, step.t[-1])
         ax.set_xlabel("t (s)")
         ax.set_title(f"step: the law's output, peak {m['peak_law_output']:.3g} {units['limit']}")
-        ax.legend(fontsize=style.LEGEND_FONTSIZE, loc="upper right")
+        ax.legend(fontsize=style.LEGEND_FONTSIZE, loc="lower right")
 
         ax = axes["circle_error"]
         circle = runs["circle"]
