@@ -140,3 +140,19 @@ def test_the_widget_re_simulates_when_a_slider_moves(sets, low_limit):
     assert status.value == "<br>".join(html.escape(line) for line in expected.splitlines()) != first_text
     reset.click()
     assert sliders["limit (bar)"].value == 0.2 and status.value == first_text
+
+
+def test_the_widget_shows_a_refused_run_as_its_message(sets, monkeypatch):
+    pytest.importorskip("ipywidgets")
+    box = explorer.explorer("method2", **sets)
+    controls, status, image = box.children
+    kp = next(s for s in controls.children[0].children if s.description.startswith("Kp"))
+    png = image.value
+
+    def diverges(*args, **kwargs):
+        raise ValueError("the simulation diverged: joint angle q 1 is not finite at t = 1 s")
+
+    monkeypatch.setattr(explorer, "update", diverges)
+    kp.value = 4.0
+    assert status.value == "<b>the simulation diverged: joint angle q 1 is not finite at t = 1 s</b>"
+    assert image.value == png, "the figure keeps the last run that worked"

@@ -63,7 +63,6 @@ SLIDER_STEPS = 40
 
 _STEP_KEYS = ("overshoot_deg", "rise_time_s", "settling_time_s", "peak_joint_speed_rad_s", "q2_deviation_deg")
 _CIRCLE_KEYS = ("rms_error_mm", "max_error_mm")
-_CIRCLE_PERIOD = "period_slow_s"  # the 10 s circle of Figs. 5, 12
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,9 +109,12 @@ def _units(ctrl: Controller, ctl: Controllers) -> dict:
     return {g: fields.get(g, "") for g in GAINS}
 
 
-def slider_ranges(controller: str | Controller = "method2", ctl: Controllers | None = None) -> dict:
+def slider_ranges(
+    controller: str | Controller = "method2", ctl: Controllers | None = None, man: Manipulator | None = None
+) -> dict:
     """The sliders of ``controller``: for each of :data:`GAINS` a :class:`GainRange` from its default over
-    :data:`RANGE_FACTOR` to its default times :data:`RANGE_FACTOR`.
+    :data:`RANGE_FACTOR` to its default times :data:`RANGE_FACTOR` (defaults from ``ctl``, the sample
+    period from ``man``; both default to the files of ``models/``).
 
     Raises
     ------
@@ -122,7 +124,8 @@ def slider_ranges(controller: str | Controller = "method2", ctl: Controllers | N
     """
     ctrl = _controller(controller)
     ctl = ctl if ctl is not None else load_controllers()
-    defaults, units = _defaults(ctrl, ctl, 1.0), _units(ctrl, ctl)  # T does not enter the five defaults
+    man = man if man is not None else load_manipulator()
+    defaults, units = _defaults(ctrl, ctl, man.sampling.period_s), _units(ctrl, ctl)
     out = {}
     for name, value in defaults.items():
         if not (math.isfinite(value) and value > 0):
@@ -158,8 +161,8 @@ def update(
         ``controller`` (its name), ``gains`` (all five, as simulated), ``step`` and ``circle`` (the
         :class:`pbsm.Result` of each), ``metrics``: ``{"step": {...}, "circle": {...}}`` with the design's
         step metrics and ``q2_deviation_deg``, the circle's ``rms_error_mm`` and ``max_error_mm``, and for
-        each ``peak_law_output`` (the largest law output, eq. 12 or 21: a norm for the Cartesian law, per
-        joint for the joint law; the limit's unit).
+        each ``peak_law_output`` (the largest law output from t = 0, eq. 12 or 21: a norm for the Cartesian
+        law, per joint for the joint law; the limit's unit).
 
     Raises
     ------
@@ -183,7 +186,7 @@ def update(
     chosen = {g: values[g] for g in GAINS}
     sets = {"man": man, "ctl": ctl, "exp": exp}
     step = run("step", ctrl, gains=chosen, **sets)
-    circle = run("circle", ctrl, period_s=getattr(exp.circle, _CIRCLE_PERIOD), gains=chosen, **sets)
+    circle = run("circle", ctrl, period_s=exp.circle.period_slow_s, gains=chosen, **sets)  # Figs. 5, 12: 10 s
     ms, mc = compute_metrics(step, exp), compute_metrics(circle, exp)
     metrics = {
         "step": {k: ms[k] for k in _STEP_KEYS} | {"peak_law_output": _peak_law(ctrl, step)},
@@ -212,13 +215,13 @@ def summary(runs: dict, ctl: Controllers | None = None) -> str:
     units = _units(get_controller(runs["controller"]), ctl)
     gains = ", ".join(f"{SYMBOLS[g]} = {v:.3g} {units[g]}".rstrip() for g, v in runs["gains"].items())
     s, c = runs["metrics"]["step"], runs["metrics"]["circle"]
-    law = units["limit"]
+    law, period = units["limit"], runs["circle"].meta["period_s"]
     return (
         f"{style.label(runs['controller'])}: {gains}\n"
         f"step: overshoot {s['overshoot_deg']:.2f} deg, rise {_fmt(s['rise_time_s'], '.2f', 's')}, "
         f"settling {_fmt(s['settling_time_s'], '.2f', 's')}, peak joint speed {s['peak_joint_speed_rad_s']:.2f} rad/s, "
         f"q2 off by {s['q2_deviation_deg']:.1f} deg, peak law output {s['peak_law_output']:.3g} {law}; "
-        f"10 s circle: rms {c['rms_error_mm']:.1f} mm, max {c['max_error_mm']:.1f} mm"
+        f"{period:g} s circle: rms {c['rms_error_mm']:.1f} mm, max {c['max_error_mm']:.1f} mm"
     )
 
 
@@ -231,9 +234,16 @@ def figure(figsize=(11.0, 6.5)):
     return fig, axes
 
 
-def draw(axes: Mapping, runs: dict, baseline: dict | None = None, ctl: Controllers | None = None) -> None:
+def draw(
+    axes: Mapping,
+    runs: dict,
+    baseline: dict | None = None,
+    ctl: Controllers | None = None,
+    baseline_label: str = "Table I",
+) -> None:
     """Draw ``runs`` (:func:`update`) on ``axes`` (as :func:`figure` gives them), clearing what they held;
-    ``baseline`` (another :func:`update`, e.g. Table I's) is drawn thin and pale beside it.
+    ``baseline`` (another :func:`update`, by default Table I's) is drawn thin and pale beside it, labelled
+    ``baseline_label``.
 
     The step from the settled arm (t >= 0) with q1 and the held q2 against the reference, the law's
     output on the step against the limit, and the tip error of the 10 s circle with the first period,
@@ -250,7 +260,7 @@ def draw(axes: Mapping, runs: dict, baseline: dict | None = None, ctl: Controlle
     with style.figure_style():
         for ax in axes.values():
             ax.clear()  # inside figure_style: the axes take its grid again
-        shown = [("these gains", runs, 1.6, 1.0)] + ([("Table I", baseline, 1.0, 0.4)] if baseline else [])
+        shown = [("these gains", runs, 1.6, 1.0)] + ([(baseline_label, baseline, 1.0, 0.4)] if baseline else [])
         step = runs["step"]
         on = step.t >= 0
         for j, key in ((0, "step_q1"), (1, "step_q2")):
@@ -326,7 +336,7 @@ class Explorer:
             "ctl": self.ctl,
             "exp": exp if exp is not None else load_experiments(),
         }
-        self.ranges = slider_ranges(controller, self.ctl)
+        self.ranges = slider_ranges(controller, self.ctl, self.sets["man"])
         self.controller = get_controller(controller).name
         self.baseline = update(self.controller, **self.sets)
         self.fig, self.axes = figure()
