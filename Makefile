@@ -1,11 +1,11 @@
-# pbsm: make reproduce | make test | make lab | make codegen
+# pbsm: make reproduce | make test | make browser-check | make lab | make codegen
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 NBVAL := --nbval --nbval-current-env
 
-.PHONY: install lock test lint pytest reproduce codegen lab notebooks bench clean
+.PHONY: install lock test lint pytest reproduce codegen lab notebooks bench clean browser-check chromium
 
 install: $(STAMP)
 
@@ -24,8 +24,8 @@ lock: $(STAMP)
 	$(BIN)/uv pip compile pyproject.toml --extra dev --python-version 3.11 --no-header --quiet -o requirements.lock
 
 lint: $(STAMP)
-	$(BIN)/ruff check pbsm tests notebooks
-	$(BIN)/ruff format --check pbsm tests
+	$(BIN)/ruff check pbsm tests notebooks tools
+	$(BIN)/ruff format --check pbsm tests tools
 	$(BIN)/lint-imports
 
 pytest: $(STAMP)
@@ -41,6 +41,32 @@ reproduce: codegen
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks
+
+# the notebooks in the real JupyterLab UI, in headless Chromium driven by Playwright (tools/browser_check.py):
+# every notebook listed, 05 rendered from its stored outputs with its figures and no error output, the
+# files unchanged; screenshot in results/browser-05.png. Playwright's Python package goes into the venv
+# (not a dependency of pbsm); the browser is Debian's chromium (Playwright's own download is not used).
+# BROWSER_CHECK_ARGS passes options (tools/browser_check.py --help), e.g. --notebooks DIR or --open NB.
+PLAYWRIGHT_VERSION := 1.66.0
+CHROMIUM := /usr/bin/chromium
+BROWSER_CHECK_ARGS ?=
+
+browser-check: $(STAMP)
+	@test -x $(CHROMIUM) || $(MAKE) --no-print-directory chromium
+	@$(BIN)/python -c "import importlib.metadata as m, sys; sys.exit(m.version('playwright') != '$(PLAYWRIGHT_VERSION)')" \
+		2>/dev/null || $(BIN)/python -m pip install --quiet playwright==$(PLAYWRIGHT_VERSION)
+	$(BIN)/python tools/browser_check.py --chromium $(CHROMIUM) $(BROWSER_CHECK_ARGS)
+
+# Debian's chromium, as root or with sudo (the package lists refreshed only if the install fails)
+chromium:
+	@if [ "$$(id -u)" = 0 ]; then su=; elif command -v sudo >/dev/null; then su="sudo -n"; \
+	else echo "browser-check: FAILED: $(CHROMIUM) is missing and apt-get needs root: apt-get install chromium" >&2; exit 1; fi; \
+	apt="$$su env DEBIAN_FRONTEND=noninteractive apt-get -q -y"; \
+	echo "installing Debian's chromium"; \
+	$$apt install --no-install-recommends chromium >/dev/null 2>&1 \
+	|| { $$apt update >/dev/null && $$apt install --no-install-recommends chromium >/dev/null; } \
+	|| { echo "browser-check: FAILED: apt-get install chromium failed" >&2; exit 1; }; \
+	test -x $(CHROMIUM) || { echo "browser-check: FAILED: no $(CHROMIUM) after apt-get install chromium" >&2; exit 1; }
 
 # re-run every notebook in place, storing its outputs (after a model change)
 notebooks: $(STAMP)
