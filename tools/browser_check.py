@@ -105,11 +105,11 @@ def descendants(pid: int) -> list[int]:
 
 
 def alive(pid: int) -> bool:
+    """Whether a process runs (a zombie, finished but not yet reaped, does not)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
         return False
-    return True
 
 
 def adopt_orphans() -> None:
@@ -131,13 +131,10 @@ def running_below() -> dict[int, str]:
     """Live (not zombie) processes below this one, by PID, with their names."""
     found = {}
     for pid in descendants(os.getpid()):
-        try:
-            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        with contextlib.suppress(OSError):
             name = Path(f"/proc/{pid}/comm").read_text().strip()
-        except OSError:
-            continue
-        if state != "Z":
-            found[pid] = name
+            if alive(pid):
+                found[pid] = name
     return found
 
 
@@ -175,7 +172,7 @@ class Lab:
         ):
             (state / sub).mkdir()
             self.env[var] = str(state / sub)
-        self.env.pop("JUPYTER_TOKEN", None)
+        self.env["JUPYTER_TOKEN"] = self.token  # in the environment, not in the command line `ps` shows
         # no news feed prompt over the notebook (it would ask to fetch from a website)
         notification = state / "settings" / "@jupyterlab" / "apputils-extension" / "notification.jupyterlab-settings"
         notification.parent.mkdir(parents=True)
@@ -200,7 +197,6 @@ class Lab:
             "--ServerApp.port=0",  # the OS picks a free port; read back from the runtime file
             "--ServerApp.port_retries=0",
             f"--ServerApp.root_dir={self.root}",
-            f"--IdentityProvider.token={self.token}",
             f"--FileCheckpoints.checkpoint_dir={self.state / 'checkpoints'}",
             f"--LabApp.user_settings_dir={self.state / 'settings'}",
             f"--LabApp.workspaces_dir={self.state / 'workspaces'}",
@@ -212,6 +208,13 @@ class Lab:
         ]
         with open(self.log, "w") as log:
             self.proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, cwd=self.root)
+        try:
+            return self._wait_until_it_answers()
+        except BaseException as e:  # __exit__ is not called when __enter__ fails: stop the server here
+            self.__exit__(type(e), e, e.__traceback__)
+            raise
+
+    def _wait_until_it_answers(self) -> Lab:
         deadline = time.monotonic() + self.timeout_s
         runtime = self.state / "runtime"
         while time.monotonic() < deadline:
@@ -261,7 +264,8 @@ class Lab:
 
 
 def first_difference(file_text: str, model: dict) -> str:
-    """The first line a save of JupyterLab's model would change, written as the server writes it (nbformat)."""
+    """The first line a save of JupyterLab's model would change, written as the server writes it (nbformat);
+    empty if a save would write the file's text unchanged."""
     import nbformat
 
     saved = nbformat.writes(nbformat.from_dict(model), version=nbformat.NO_CONVERT)  # drops transient fields
@@ -269,7 +273,7 @@ def first_difference(file_text: str, model: dict) -> str:
     for n, (a, b) in enumerate(zip(old, new, strict=False)):
         if a != b:
             return f"line {n + 1} {a.strip()!r} would become {b.strip()!r}"
-    return f"{len(old)} lines would become {len(new)}" if len(old) != len(new) else "only in line endings"
+    return f"{len(old)} lines would become {len(new)}" if len(old) != len(new) else ""
 
 
 # the notebook panel on show, and the JupyterLab application (exposed by --LabApp.expose_app_in_browser)
@@ -341,7 +345,7 @@ class Browser:
         if self.page.evaluate(f"() => {WIDGET}.context.model.dirty"):
             # as the save request would carry it (JSON: undefined fields dropped)
             model = self.page.evaluate(f"() => JSON.parse(JSON.stringify({WIDGET}.context.model.toJSON()))")
-            where = first_difference(self.text, model)
+            where = first_difference(self.text, model) or "the same text once saved"
             raise CheckFailed(f"opening {self.name} in JupyterLab marks it modified (an autosave rewrites it): {where}")
 
 

@@ -1,0 +1,116 @@
+"""The parts of `make browser-check` (tools/browser_check.py) that need no browser: what it expects of a
+stored notebook, how it names a change a save would make, and that a server that fails to start is stopped."""
+
+import importlib.util
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook, new_output
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("browser_check", ROOT / "tools" / "browser_check.py")
+browser_check = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(browser_check)
+
+
+def notebook():
+    nb = new_notebook(
+        metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+        cells=[
+            new_markdown_cell("# title"),
+            new_code_cell(
+                "plot()",
+                outputs=[
+                    new_output("stream", name="stdout", text="rms 3.4 mm\n"),
+                    new_output("display_data", data={"image/png": "iVBORw0KGgo=", "text/plain": "<Figure>"}),
+                    new_output("execute_result", data={"image/svg+xml": "<svg/>"}, execution_count=1),
+                ],
+            ),
+            new_code_cell(
+                "animate()",
+                outputs=[
+                    new_output("display_data", data={"text/html": "<table><tr><td>1</td></tr></table>"}),
+                    new_output("display_data", data={"text/html": ["<div>\n", '<img id="anim">\n', "</div>"]}),
+                ],
+            ),
+        ],
+    )
+    return nb
+
+
+def test_expected_figures_counts_image_outputs_and_embedded_animations():
+    assert browser_check.expected_figures(notebook()) == (2, 1)
+    assert browser_check.expected_figures(new_notebook(cells=[new_markdown_cell("no output")])) == (0, 0)
+
+
+def test_the_stored_comparison_notebook_has_figures_to_find():
+    stored = nbformat.read(ROOT / "notebooks" / "05_comparison.ipynb", as_version=nbformat.NO_CONVERT)
+    assert sum(browser_check.expected_figures(stored)) > 0
+
+
+def test_first_difference_names_the_line_a_save_would_change():
+    nb = notebook()
+    text = nbformat.writes(nb)
+    model = nbformat.reads(text, as_version=nbformat.NO_CONVERT)
+    for cell in model.cells:
+        cell.metadata["trusted"] = True  # transient: the server drops it on save
+    assert browser_check.first_difference(text, model) == ""
+    model.metadata.kernelspec.display_name = "Python 3 (ipykernel)"
+    where = browser_check.first_difference(text, model)
+    assert '\'"display_name": "Python 3",\'' in where
+    assert '\'"display_name": "Python 3 (ipykernel)",\'' in where
+
+
+def test_notebooks_are_found_as_the_shell_glob_finds_them(tmp_path):
+    for name in ("b.ipynb", "a.ipynb", ".hidden.ipynb", "notes.txt"):
+        (tmp_path / name).write_text("{}")
+    assert browser_check.notebooks(tmp_path) == ["a.ipynb", "b.ipynb"]
+
+
+def test_descendants_finds_grandchildren():
+    parent = subprocess.Popen(["sh", "-c", "sleep 30 & wait"])
+    try:
+        deadline = time.monotonic() + 5
+        while not (found := browser_check.descendants(parent.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert found and all(Path(f"/proc/{pid}/comm").read_text().strip() == "sleep" for pid in found)
+    finally:
+        for pid in browser_check.descendants(parent.pid):
+            os.kill(pid, 9)
+        parent.kill()
+        parent.wait()
+
+
+@pytest.mark.parametrize(
+    "script, message",
+    [("exit 3", "exited with status 3 at start"), ("sleep 60 &\necho $! > child\nwait", "did not answer within 1 s")],
+)
+def test_a_server_that_does_not_start_fails_in_one_line_and_is_stopped(tmp_path, script, message):
+    fake = tmp_path / "jupyter"
+    fake.write_text(f"#!/bin/sh\ncd {tmp_path}\necho $$ > pid\n{script}\n")
+    fake.chmod(0o755)
+    state = tmp_path / "state"
+    state.mkdir()
+    lab = browser_check.Lab(str(fake), tmp_path, state, timeout_s=1.0)
+    with pytest.raises(browser_check.CheckFailed, match=message):
+        with lab:
+            pass
+    assert lab.proc.poll() is not None  # stopped, by its PID, also when it never answered
+    for pid_file in ("pid", "child"):  # the server and what it started
+        if (tmp_path / pid_file).exists():
+            assert not browser_check.alive(int((tmp_path / pid_file).read_text()))
+
+
+def test_the_check_is_not_in_the_wheel():
+    assert not (ROOT / "tools" / "__init__.py").exists()
+    assert "tools" not in (ROOT / "pyproject.toml").read_text().split("packages = [", 1)[1].split("]", 1)[0]
+
+
+def test_ci_runs_the_browser_check_after_the_tests_and_stops_on_failure():
+    run = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert "set -euo pipefail" in run
+    assert run.index("make browser-check") > run.index("make test")
