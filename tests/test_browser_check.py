@@ -114,3 +114,15 @@ def test_ci_runs_the_browser_check_after_the_tests_and_stops_on_failure():
     run = (ROOT / ".ci" / "run").read_text().splitlines()
     assert "set -euo pipefail" in run
     assert run.index("make browser-check") > run.index("make test")
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "notebooks").glob("*.ipynb")), ids=lambda p: p.name)
+def test_the_notebook_names_its_kernel_as_jupyterlab_does(path):
+    """JupyterLab copies the running kernel's spec into the notebook on opening: a stored kernelspec that
+    differs marks the notebook modified, and the autosave rewrites the file (what browser-check catches for
+    05)."""
+    from jupyter_client.kernelspec import KernelSpecManager
+
+    stored = nbformat.read(path, as_version=nbformat.NO_CONVERT).metadata.kernelspec
+    installed = KernelSpecManager().get_kernel_spec(stored.name)
+    assert (stored.display_name, stored.language) == (installed.display_name, installed.language)
