@@ -3,15 +3,17 @@
 Starts JupyterLab on a free loopback port (chosen by the OS) with a generated token, in the notebooks
 folder, and drives Chromium with Playwright: the file browser must list every notebook on disk; the
 notebook under test (05 by default) is opened by a double click and rendered from its stored outputs
-(nothing is executed), and must show at least as many loaded figure images as it stores image outputs
-(the embedded animation counted as one) and no error or stderr output; a full-page screenshot goes to results/.
-The notebook files must be byte-identical afterwards and the notebooks folder must hold no new files.
+(nothing is executed; JupyterLab starts an idle kernel, as it does for a user), and must show at least
+as many loaded figure images as it stores image outputs (an embedded animation counted as one), no
+error or stderr output, and must not be marked modified (an autosave would rewrite the file); a
+full-page screenshot goes to results/. The notebook files must be byte-identical afterwards and the
+notebooks folder must hold no new files.
 
 Jupyter's configuration, data, runtime, settings, workspace and checkpoint folders are private to the
 run (a temporary folder), so neither the user's settings nor the run's state leak in or out. The
 opened notebook is trusted in that private signature store only, as a reviewer who trusts it would,
-so that its JavaScript animation plays. The server, and any process it started, is stopped by PID on
-every exit. Any failure ends the run with status 1 and one line `browser-check: FAILED: ...`.
+so that its JavaScript animation plays. The server, the browser and any process they started are
+stopped by PID on every exit. Any failure ends the run with status 1 and one line `browser-check: FAILED: ...`.
 """
 
 from __future__ import annotations
@@ -287,14 +289,14 @@ class Browser:
     """The checks on the open JupyterLab page."""
 
     def __init__(self, page, path: Path, timeout_s: float):
-        self.page, self.path, self.name, self.timeout_ms = page, path, path.name, timeout_s * 1000
+        self.page, self.name, self.timeout_ms = page, path.name, timeout_s * 1000
         self.text = path.read_text()
         self.stored = json.loads(self.text)
         self.page_errors: list[str] = []
         page.on("pageerror", lambda e: self.page_errors.append((str(e).strip().splitlines() or [repr(e)])[0]))
 
     def listing(self, on_disk: list[str]) -> None:
-        item = f"{'.jp-FileBrowser .jp-DirListing-item'}"
+        item = ".jp-FileBrowser .jp-DirListing-item"
         self.page.locator(item).first.wait_for()
         self.page.wait_for_function(f"n => document.querySelectorAll('{item}').length >= n", arg=len(on_disk))
         shown = {t.strip() for t in self.page.locator(".jp-FileBrowser .jp-DirListing-itemText").all_inner_texts()}
@@ -341,7 +343,11 @@ class Browser:
 
     def unmodified(self) -> None:
         """Opening must not mark the notebook modified: an autosave (every 120 s) would rewrite the file."""
-        self.page.wait_for_timeout(1000)  # the kernel's info reply updates the metadata just after it is idle
+        # JupyterLab writes the kernel's language info and spec into the notebook once both have arrived
+        self.page.evaluate(
+            f"async () => {{ const k = {WIDGET}.sessionContext.session.kernel; await k.info; await k.spec; }}"
+        )
+        self.page.wait_for_timeout(500)
         if self.page.evaluate(f"() => {WIDGET}.context.model.dirty"):
             # as the save request would carry it (JSON: undefined fields dropped)
             model = self.page.evaluate(f"() => JSON.parse(JSON.stringify({WIDGET}.context.model.toJSON()))")
@@ -449,7 +455,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.add_argument("--jupyter", default=str(Path(sys.executable).with_name("jupyter")))
     p.add_argument("--timeout", type=float, default=60.0, help="seconds for the server and for each wait")
-    p.add_argument("--untrusted", action="store_true", help="do not trust the notebook (its JavaScript does not run)")
     args = p.parse_args(argv)
     for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
         signal.signal(sig, _terminate)
