@@ -7,8 +7,9 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
+from pbsm.faces import style
 from pbsm.params import Experiments, Manipulator
-from pbsm.physics import actuation, arm, ppam
+from pbsm.physics import actuation, arm, muscle_points, ppam
 from pbsm.scenarios import trajectories
 
 __all__ = [
@@ -38,21 +39,78 @@ def draw_arm(ax, man: Manipulator, q, color="C0", label=None, alpha=1.0):
 
 
 def fig03_configuration(man: Manipulator, exp: Experiments):
-    """Fig. 3: the inverse elbow configuration, the 20 cm circle and the step-test poses."""
-    fig, ax = plt.subplots(figsize=(6, 5))
-    c = exp.circle
-    pts, _ = trajectories.circle_point(c, np.linspace(0.0, 2 * math.pi, 200))
-    ax.plot(pts[:, 0], pts[:, 1], "k--", label=f"circle, {c.diameter_m * 100:.0f} cm")
-    s = exp.step
-    for q1, col in ((s.q1_low_deg, "C0"), (s.q1_high_deg, "C1")):
-        draw_arm(ax, man, np.radians([q1, s.q2_deg]), color=col, label=f"q = ({q1:.0f}, {s.q2_deg:.0f}) deg")
-    ax.annotate("q1", (0.05, 0.01))
-    ax.axhline(0.0, color="0.8", lw=0.8)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m, up)")
-    ax.set_title("Fig. 3: inverse elbow configuration (q2 < 0)")
-    ax.legend(loc="lower left", fontsize=8)
+    """Fig. 3: the inverse elbow configuration with the muscles numbered and the joint angles marked.
+
+    The arm at the two poses of the step test (q1 = 30 and 70 deg, q2 = -80 deg), the 20 cm circle,
+    the four muscles at the first pose (:func:`pbsm.physics.muscle_points.muscle_points`: the PPAMs
+    thick, the rigid connector thin, muscles 1, 2 on joint 1 and 3, 4 on joint 2, the odd one of a
+    pair pulling its angle up), and q1 (from the horizontal) and q2 (from link 1) with their sign:
+    both counter-clockwise positive, q2 < 0 in the inverse elbow.
+    """
+
+    def _angle_arc(centre, radius, start, stop, text, at):
+        """An arc from ``start`` to ``stop`` (rad) about ``centre``, arrow head at ``stop``, ``text`` at ``at``."""
+        th = np.linspace(start, stop, 40)
+        xs, ys = centre[0] + radius * np.cos(th), centre[1] + radius * np.sin(th)
+        ax.plot(xs, ys, color="C2", lw=1.4)
+        ax.annotate("", (xs[-1], ys[-1]), (xs[-4], ys[-4]), arrowprops={"arrowstyle": "-|>", "color": "C2", "lw": 1.4})
+        ax.text(
+            *at, text, color="C2", ha="center", va="center", fontsize=11, bbox={"fc": "white", "ec": "none", "pad": 1}
+        )
+
+    s, c = exp.step, exp.circle
+    with style.figure_style():
+        fig, ax = plt.subplots(figsize=(7.5, 7))
+        pts, _ = trajectories.circle_point(c, np.linspace(0.0, 2 * math.pi, 200))
+        ax.plot(pts[:, 0], pts[:, 1], "--", color=style.REFERENCE, label=f"circle, {c.diameter_m * 100:.0f} cm")
+        q_hi = np.radians([s.q1_high_deg, s.q2_deg])
+        draw_arm(ax, man, q_hi, color="0.6", label=f"q = ({s.q1_high_deg:.0f}, {s.q2_deg:.0f}) deg", alpha=0.7)
+        q = np.radians([s.q1_low_deg, s.q2_deg])
+        draw_arm(ax, man, q, color="0.15", label=f"q = ({s.q1_low_deg:.0f}, {s.q2_deg:.0f}) deg, with its muscles")
+        mp = muscle_points.muscle_points(man, q)
+        groups = man.muscle_groups
+        side_colors = ("C3", "C0")  # the + muscle (p_m + dp) and the - muscle (p_m - dp) of a pair
+        for i in range(4):
+            col = side_colors[i % 2]
+            a, e, lv = mp.anchor[i], mp.membrane_end[i], mp.lever[i]
+            n = groups[i // 2].n_series
+            seams = [a + (e - a) * k / n for k in range(n + 1)]
+            label = ("muscles 1, 3: p_m + dp (pull q up)", "muscles 2, 4: p_m - dp (pull q down)")[i] if i < 2 else None
+            ax.plot([a[0], e[0]], [a[1], e[1]], color=col, lw=6, solid_capstyle="butt", label=label)
+            ax.plot([p[0] for p in seams], [p[1] for p in seams], "o", color="white", ms=3, mec=col)
+            ax.plot([e[0], lv[0]], [e[1], lv[1]], color=col, lw=1.2)
+            ax.plot(*a, "s", color="0.3", ms=4)
+            # the number beside the middle of the PPAMs, on the outer side of the pair
+            mid = 0.5 * (a + e)
+            other = 0.5 * (mp.anchor[i ^ 1] + mp.membrane_end[i ^ 1])
+            out = (mid - other) / np.linalg.norm(mid - other)
+            ax.text(*(mid + 0.03 * out), str(i + 1), color=col, ha="center", va="center", fontsize=12, weight="bold")
+        for j in range(2):  # the levers, on the distal body, through the joint
+            ax.plot(mp.lever[2 * j : 2 * j + 2, 0], mp.lever[2 * j : 2 * j + 2, 1], color="0.15", lw=2.5)
+        elbow = np.asarray(arm.elbow_position(man.arm)(q)).ravel()
+        r1, r2 = 0.05, 0.08
+        ax.plot([0.0, 0.13], [0.0, 0.0], ":", color="0.3", lw=1)  # the horizontal, q1's zero
+        _angle_arc((0.0, 0.0), r1, 0.0, q[0], "q1 > 0", (0.085, -0.02))
+        ext = elbow + 0.14 * np.array([math.cos(q[0]), math.sin(q[0])])  # link 1 extended, q2's zero
+        ax.plot([elbow[0], ext[0]], [elbow[1], ext[1]], ":", color="0.3", lw=1)
+        mid = q[0] + 0.5 * q[1]
+        _angle_arc(elbow, r2, q[0], q[0] + q[1], "q2 < 0", elbow + 1.45 * r2 * np.array([math.cos(mid), math.sin(mid)]))
+        ax.text(
+            0.02,
+            0.98,
+            "q1: link 1 from the horizontal\nq2: link 2 from link 1\nboth counter-clockwise positive",
+            transform=ax.transAxes,
+            va="top",
+            fontsize=style.LEGEND_FONTSIZE,
+            bbox={"fc": "white", "ec": "0.7"},
+        )
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi + 0.1)  # room for the note on the angles above the arm
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m, up)")
+        ax.set_title("Fig. 3: inverse elbow configuration (q2 < 0), muscles 1-4")
+        ax.legend(loc="lower right", fontsize=style.LEGEND_FONTSIZE)
     return fig
 
 
