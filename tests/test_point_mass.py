@@ -101,4 +101,4 @@ def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="proxy_mass_kg"):
         point_mass.ProxyWithMass(0.0, KP, KI, KD, LAM, F, 1e-4)
     with pytest.raises(ValueError, match="release_s"):
-        point_mass.Hand(0.1, 2000.0, 60.0, drag_s=0.5, release_s=0.2)
+        point_mass.Hand(0.1, 2000.0, 60.0, drag_s=0.5, release_s=-1.0)

@@ -48,7 +48,8 @@ class Hand:
     """A hand that grips the mass through a spring-damper and lets go.
 
     The grip point moves linearly from 0 to ``push_m`` over ``drag_s`` and stays there; the hand
-    pulls with ``stiffness_N_m (grip - x) - damping_N_s_m v`` until ``release_s``, then lets go at once.
+    pulls with ``stiffness_N_m (grip - x) - damping_N_s_m v`` until ``release_s``, then lets go at once
+    (a release before ``drag_s`` lets go during the drag).
     """
 
     push_m: float
@@ -62,10 +63,8 @@ class Hand:
             raise ValueError(f"push_m = {self.push_m!r} is not allowed; it must be finite")
         for name in ("stiffness_N_m", "damping_N_s_m", "drag_s"):
             _positive(name, getattr(self, name))
-        if not (math.isfinite(self.release_s) and self.release_s >= self.drag_s):
-            raise ValueError(
-                f"release_s = {self.release_s!r} is not allowed; it must be finite and >= drag_s = {self.drag_s!r}"
-            )
+        if not (math.isfinite(self.release_s) and self.release_s > 0):
+            raise ValueError(f"release_s = {self.release_s!r} is not allowed; it must be a finite time > 0 (s)")
 
     def force(self, t: float, x: float, v: float) -> float:
         """The hand's force on the mass at time ``t`` (s), position ``x`` (m), velocity ``v`` (m/s)."""
