@@ -48,14 +48,24 @@ def fig03_configuration(man: Manipulator, exp: Experiments):
     both counter-clockwise positive, q2 < 0 in the inverse elbow.
     """
 
+    angle_color = style.SPARE[1]
+
     def _angle_arc(centre, radius, start, stop, text, at):
         """An arc from ``start`` to ``stop`` (rad) about ``centre``, arrow head at ``stop``, ``text`` at ``at``."""
         th = np.linspace(start, stop, 40)
         xs, ys = centre[0] + radius * np.cos(th), centre[1] + radius * np.sin(th)
-        ax.plot(xs, ys, color="C2", lw=1.4)
-        ax.annotate("", (xs[-1], ys[-1]), (xs[-4], ys[-4]), arrowprops={"arrowstyle": "-|>", "color": "C2", "lw": 1.4})
+        ax.plot(xs, ys, color=angle_color, lw=1.4)
+        ax.annotate(
+            "", (xs[-1], ys[-1]), (xs[-4], ys[-4]), arrowprops={"arrowstyle": "-|>", "color": angle_color, "lw": 1.4}
+        )
         ax.text(
-            *at, text, color="C2", ha="center", va="center", fontsize=11, bbox={"fc": "white", "ec": "none", "pad": 1}
+            *at,
+            text,
+            color=angle_color,
+            ha="center",
+            va="center",
+            fontsize=11,
+            bbox={"fc": "white", "ec": "none", "pad": 1},
         )
 
     s, c = exp.step, exp.circle
@@ -69,7 +79,8 @@ def fig03_configuration(man: Manipulator, exp: Experiments):
         draw_arm(ax, man, q, color="0.15", label=f"q = ({s.q1_low_deg:.0f}, {s.q2_deg:.0f}) deg, with its muscles")
         mp = muscle_points.muscle_points(man, q)
         groups = man.muscle_groups
-        side_colors = ("C3", "C0")  # the + muscle (p_m + dp) and the - muscle (p_m - dp) of a pair
+        # the + muscle (p_m + dp) and the - muscle (p_m - dp) of a pair: colours no controller uses
+        side_colors = (style.SPARE[0], style.SPARE[3])
         for i in range(4):
             col = side_colors[i % 2]
             a, e, lv = mp.anchor[i], mp.membrane_end[i], mp.lever[i]
