@@ -1,10 +1,6 @@
 """Shared fixtures: the default parameter sets and a seeded random generator; helpers for the command
-line and for a plug-in installed as a package would install it.
-
-nbval runs the notebooks (``pytest tests notebooks``) with the inline backend whatever MPLBACKEND the
-caller has set: the stored outputs hold the inline figures (``image/png`` and the ``<Figure ...>`` text
-nbval compares), and with ``MPLBACKEND=Agg`` a kernel would produce none.  The variable set here reaches
-the kernels.
+line and for a plug-in installed as a package would install it.  (The notebooks' backend is set in
+``notebooks/conftest.py``.)
 """
 
 import os
@@ -16,8 +12,6 @@ import numpy as np
 import pytest
 
 from pbsm import params
-
-os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
 
 
 @pytest.fixture(scope="session")
