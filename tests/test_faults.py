@@ -11,7 +11,7 @@ from conftest import assert_one_line_error, run_pbsm
 from pbsm import params
 from pbsm.control import controllers
 from pbsm.faces import cli, codegen
-from pbsm.physics import arm
+from pbsm.physics import actuation, arm
 from pbsm.scenarios import experiments, faults, simulate, sweep
 
 
@@ -38,13 +38,17 @@ def test_fault_schedules(man, exp):
         faults.fault_window("meteor", exp)
 
 
-def test_stuck_valve_holds_and_leak_empties(exp):
+def test_stuck_valve_holds_and_leak_empties(man, exp):
     f = exp.faults
     start, end = faults.fault_window("valve-stuck", exp)
     res = experiments.run("fault", "method2", fault="valve-stuck")
     win = (res.t >= start + 0.01) & (res.t < end)
     i = f.stuck_muscle - 1
-    assert np.ptp(res.p[win, i]) < 0.02  # the muscle keeps its air while the set point moves
+    assert np.ptp(res.p_ref[win, i]) > 0.1  # the set point moves...
+    pn = man.pneumatics
+    vol = np.asarray(actuation.muscle_volumes(man).map(int(win.sum()))(res.q[win].T))[i]
+    air = (res.p[win, i] + pn.atmospheric_pressure_bar) * vol**pn.polytropic_index
+    assert np.ptp(air) / air.mean() < 1e-4  # ...but the muscle keeps its air: (p + p_atm) V^n constant
     leak = experiments.run("fault", "method2", fault="hose-leak")
     start, end = faults.fault_window("hose-leak", exp)
     before = leak.p[leak.t < start, f.leak_muscle - 1][-1]
