@@ -7,9 +7,10 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pbsm.params import Experiments, Manipulator
+from pbsm.faces import style
+from pbsm.params import Controllers, Experiments, Manipulator, load_controllers
 from pbsm.physics import actuation, arm, ppam
-from pbsm.scenarios import trajectories
+from pbsm.scenarios import claims, experiments, trajectories
 
 __all__ = [
     "draw_arm",
@@ -18,12 +19,22 @@ __all__ = [
     "ppam_functions",
     "gravity_delta_p_map",
     "MODEL_FIGURES",
+    "proxy_situation",
+    "fig02_proxy_cartesian",
+    "fig11_proxy_joint",
     "fig_joint_tracking",
+    "circle_error_ylim_mm",
     "fig_tip_errors",
+    "step_limits_deg",
     "fig_step",
     "fig_switch",
+    "push_windows",
     "fig_push",
-    "push_animation",
+    "push_filmstrip",
+    "fig_overview",
+    "OVERVIEW_METRICS",
+    "fig_metric_bars",
+    "fig_claims_ensemble",
     "paper_figures",
 ]
 
@@ -136,157 +147,622 @@ def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 
     return fig
 
 
+# --------------------------------------------------------------------------- the proxy (Figs. 2, 11)
+def proxy_situation(man: Manipulator, exp: Experiments, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """The hold of the push test (``seed``) that takes both joints furthest from the target pose (the
+    largest smaller joint error): ``(q, q_d, r, r_d)``, the arm where the hand holds it and the target
+    (rad, m)."""
+    p = exp.push
+    ref = experiments.reference("push", man, exp, seed=seed)
+    cycle = p.drag_s + p.hold_s + p.release_s + p.rest_s
+    best = None
+    for i in range(p.n_pushes):
+        k = int(np.searchsorted(ref.t, p.first_push_s + i * cycle + p.drag_s))  # dragged there, and held
+        grip = ref.hand[k, 0:2]
+        q = arm.inverse_kinematics(man.arm, grip)
+        score = float(np.min(np.abs(ref.q_d[k] - q)))
+        if best is None or score > best[0]:
+            best = (score, q, ref.q_d[k], grip, ref.r_d[k])
+    return best[1:]
+
+
+def _clip_norm(v, limit: float):
+    """``v`` shortened to length ``limit`` if longer."""
+    n = float(np.linalg.norm(v))
+    return v if n <= limit else v * (limit / n)
+
+
+def _spring(ax, a, b, color, n: int = 8, width: float = 0.008, **kw):
+    """A zig-zag spring from point ``a`` to point ``b`` (m)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    length = float(np.linalg.norm(d))
+    u, nrm = d / length, np.array([-d[1], d[0]]) / length
+    s = np.linspace(0.0, 1.0, 2 * n + 3)
+    side = np.zeros_like(s)
+    side[1:-1:2], side[2:-1:2] = 1.0, -1.0
+    side[[0, 1, -2, -1]] = 0.0
+    pts = a + np.outer(s * length, u) + np.outer(side * width, nrm)
+    return ax.plot(pts[:, 0], pts[:, 1], color=color, lw=1.5, **kw)
+
+
+def _arc_spring(ax, centre, radius: float, a0: float, a1: float, color, n: int = 7, amp: float = 0.006, **kw):
+    """A zig-zag torsional spring around ``centre`` from angle ``a0`` to ``a1`` (rad)."""
+    s = np.linspace(0.0, 1.0, 2 * n + 3)
+    side = np.zeros_like(s)
+    side[1:-1:2], side[2:-1:2] = 1.0, -1.0
+    side[[0, 1, -2, -1]] = 0.0
+    ang = a0 + s * (a1 - a0)
+    rad = radius + amp * side
+    return ax.plot(centre[0] + rad * np.cos(ang), centre[1] + rad * np.sin(ang), color=color, lw=1.5, **kw)
+
+
+def _arc_arrow(ax, centre, radius: float, a0: float, a1: float, color, text: str):
+    """A curved arrow around ``centre`` from angle ``a0`` to ``a1`` (rad), labelled ``text``."""
+    from matplotlib.patches import FancyArrowPatch
+
+    p0 = centre + radius * np.array([math.cos(a0), math.sin(a0)])
+    p1 = centre + radius * np.array([math.cos(a1), math.sin(a1)])
+    rad = 0.25 if a1 > a0 else -0.25
+    ax.add_patch(
+        FancyArrowPatch(p0, p1, connectionstyle=f"arc3,rad={rad}", arrowstyle="-|>", mutation_scale=14, color=color)
+    )
+    mid = centre + 1.12 * radius * np.array([math.cos(0.5 * (a0 + a1)), math.sin(0.5 * (a0 + a1))])
+    ax.annotate(text, mid, color=color, ha="left", va="center")
+
+
+def _base(ax):
+    ax.plot([-0.04, 0.04], [0.0, 0.0], color="0.3", lw=3)
+    ax.plot(0.0, 0.0, "o", color="0.3", ms=8)
+
+
+def fig02_proxy_cartesian(man: Manipulator, exp: Experiments, ctl: Controllers | None = None):
+    """Fig. 2: the idea of PBSMC on this arm, Cartesian (method 1): the proxy, a point at the tip's side,
+    pulled towards the desired point by the sliding mode ``F_a = F sgn(s)`` (eqs. 1-2) and coupled to the
+    tip by the PID coupling ``F_c`` (eq. 3), whose torque ``tau = J^T F_c`` the joints apply.
+
+    Drawn at the first hold of the push test (the hand holds the tip away from the target); the proxy is
+    where it sits once it slides: ``F / Kp`` (Table I (a)) from the tip towards the target, or on the
+    target if that is nearer.
+    """
+    ctl = ctl if ctl is not None else load_controllers()
+    g = ctl.method1
+    q, _, r, r_d = proxy_situation(man, exp)
+    zone = g.limit / g.kp  # |F_c| reaches F when the proxy is F / Kp from the tip (P part alone)
+    r_p = r + _clip_norm(r_d - r, zone)
+    f_c = g.kp * (r_p - r)
+    tau = np.asarray(arm.jacobian(man.arm)(q)).T @ f_c
+    col = style.color("method1")
+    with style.figure_style():
+        fig, ax = plt.subplots(figsize=(11, 5.5))
+        _base(ax)
+        draw_arm(ax, man, q, color="0.35", label="arm (held by the hand)")
+        ax.add_patch(plt.Circle(r, zone, fill=False, ls=":", color=col, lw=1.2, label=f"F/Kp = {100 * zone:.0f} cm"))
+        _spring(ax, r, r_p, col, label="PID coupling $F_c$ (eq. 3)")
+        ax.plot(*r_p, "o", color=col, ms=11, mec="k", label="proxy $r_p$")
+        ax.annotate(
+            "", xy=r_d, xytext=r_p, arrowprops={"arrowstyle": "-|>", "color": style.REFERENCE, "lw": 1.5, "ls": "--"}
+        )
+        mid = 0.5 * (r_p + r_d)
+        ax.annotate(
+            f"sliding mode $F_a = F\\,\\mathrm{{sgn}}(s)$, F = {g.limit:g} N", mid, xytext=(8, 8),
+            textcoords="offset points", color=style.REFERENCE,
+        )  # fmt: skip
+        ax.plot(*r_d, "x", color=style.REFERENCE, ms=12, mew=2.5, label="desired $r_d$ (the target)")
+        ax.annotate(
+            "tip $r$", r, xytext=(-10, -16), textcoords="offset points", ha="right"
+        )  # fmt: skip
+        ax.annotate(
+            f"$\\tau = J^T F_c$ = ({tau[0]:.1f}, {tau[1]:.1f}) N m", (0.0, 0.0), xytext=(10, -22),
+            textcoords="offset points",
+        )  # fmt: skip
+        ax.plot(*r, "s", color="0.3", ms=12, mfc="none", mew=1.5, label="the hand's grip")
+        ax.annotate("", xy=(0.05, 0.72), xytext=(0.05, 0.9), xycoords="axes fraction",
+                    arrowprops={"arrowstyle": "-|>", "color": "0.4"})  # fmt: skip
+        ax.annotate("g", (0.06, 0.8), xycoords="axes fraction", color="0.4")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m, up)")
+        ax.set_title("Fig. 2: the proxy and its virtual coupling (method 1, Cartesian)")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+        fig.tight_layout()
+    return fig
+
+
+def fig11_proxy_joint(man: Manipulator, exp: Experiments, ctl: Controllers | None = None):
+    """Fig. 11: PBSMC per link (method 2): each joint has a proxy link, pulled towards the desired angle by
+    the sliding mode (eq. 17) and coupled to the real link by a torsional PID-type coupling (eq. 18) that
+    acts on Delta-p directly (eqs. 19-22).
+
+    Drawn at the first hold of the push test, like Fig. 2; each proxy link is where it sits once it
+    slides: ``Delta-p_lm / Kp`` (Table I (b)) from its real link towards the desired angle, or on the
+    desired angle if that is nearer.  Joint 2's angles are relative to link 1, so its desired and proxy
+    links are drawn from the real elbow.
+    """
+    ctl = ctl if ctl is not None else load_controllers()
+    g = ctl.method2
+    q, q_d, _, _ = proxy_situation(man, exp)
+    zone = g.limit / g.kp  # rad
+    q_p = q + np.clip(q_d - q, -zone, zone)
+    col = style.color("method2")
+    l1, l2 = man.arm.link1.length_m, man.arm.link2.length_m
+    elbow = np.asarray(arm.elbow_position(man.arm)(q)).ravel()
+
+    def ray(origin, angle, length, **kw):
+        end = origin + length * np.array([math.cos(angle), math.sin(angle)])
+        ax.plot([origin[0], end[0]], [origin[1], end[1]], **kw)
+        return end
+
+    with style.figure_style():
+        fig, ax = plt.subplots(figsize=(11, 5.5))
+        _base(ax)
+        draw_arm(ax, man, q, color="0.35", label="real links (held by the hand)")
+        for j, (origin, base_angle, length) in enumerate(((np.zeros(2), 0.0, l1), (elbow, q[0], l2))):
+            ls = style.joint_style(j)
+            ray(origin, base_angle + q_d[j], length, color=style.REFERENCE, ls=":", lw=2,
+                label="desired links $q_d$" if j == 0 else None)  # fmt: skip
+            ray(origin, base_angle + q_p[j], 0.8 * length, color=col, ls=ls, lw=4, alpha=0.8,
+                label=f"proxy link {j + 1}" + (" (joint 2 dashed)" if j == 1 else ""))  # fmt: skip
+            rad = 0.6 * length
+            _arc_spring(ax, origin, rad, base_angle + q[j], base_angle + q_p[j], col, n=3, amp=0.01,
+                        label="torsional PID coupling (eq. 18)" if j == 0 else None)  # fmt: skip
+            if not math.isclose(q_d[j], q_p[j]):
+                law = "$\\Delta p_{lm}\\,\\mathrm{sgn}(\\sigma_p)$ (eq. 17)"
+                a0, a1 = base_angle + q_p[j], base_angle + q_d[j]
+                _arc_arrow(ax, origin, 0.9 * length, a0, a1, style.REFERENCE, f"sliding mode, joint {j + 1}:\n{law}")
+        ax.annotate(
+            f"proxy $\\Delta p_{{lm}}$/Kp = {math.degrees(zone):.1f}° ahead of its link; "
+            f"errors ({math.degrees(q_d[0] - q[0]):.0f}°, {math.degrees(q_d[1] - q[1]):.0f}°)",
+            (0.02, 0.02), xycoords="axes fraction",
+        )  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m, up)")
+        ax.set_title("Fig. 11: a proxy link per joint (method 2, on $\\Delta p$)")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+        fig.tight_layout()
+    return fig
+
+
+MODEL_FIGURES["fig02_proxy_cartesian"] = lambda man, exp: fig02_proxy_cartesian(man, exp)
+MODEL_FIGURES["fig11_proxy_joint"] = lambda man, exp: fig11_proxy_joint(man, exp)
+
+
 # --------------------------------------------------------------------------- experiments
-def _events(ax, res):
-    for ev in res.events:
-        ax.axvline(ev, color="0.75", lw=0.8, ls="--")
+def _name(res) -> str:
+    return res.meta["controller"]
+
+
+def _check_runs(runs, experiment: str) -> list:
+    runs = list(runs.values()) if isinstance(runs, dict) else list(runs)
+    if not runs:
+        raise ValueError(f"no runs given; a figure of the {experiment} experiment needs at least one")
+    for res in runs:
+        got = res.meta.get("experiment")
+        if got != experiment:
+            raise ValueError(f"a run of the {got!r} experiment is not allowed here; this figure draws {experiment!r}")
+    return runs
+
+
+def _events(ax, res, text: str | None = None):
+    for k, ev in enumerate(res.events):
+        ax.axvline(ev, color="0.5", lw=0.8, ls="--", label=text if k == 0 else None)
+
+
+def _legend(ax, **kw):
+    handles, labels = ax.get_legend_handles_labels()
+    seen = {}
+    for h, lab in zip(handles, labels, strict=True):
+        seen.setdefault(lab, h)
+    return ax.legend(seen.values(), seen.keys(), fontsize=style.LEGEND_FONTSIZE, **kw)
+
+
+def _figure_legend(fig, axes, ncol: int = 3):
+    """One legend under the figure for every labelled line of ``axes``."""
+    seen = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(lab, h)
+    rows = math.ceil(len(seen) / ncol)
+    fig.legend(seen.values(), seen.keys(), loc="lower center", ncol=ncol, fontsize=style.LEGEND_FONTSIZE)
+    return 0.035 * rows + 0.01  # the share of the figure's height it takes
+
+
+def _order(k: int, n: int) -> float:
+    """The z-order of the ``k``-th of ``n`` runs: the first one given is drawn on top."""
+    return 2.0 + (n - k) / n
 
 
 def fig_joint_tracking(res, title: str):
-    """Measured and desired joint angles against time (Figs. 5, 12)."""
-    fig, ax = plt.subplots(figsize=(8, 3.8))
-    for j, col in ((0, "C0"), (1, "C1")):
-        ax.plot(res.t, np.degrees(res.q_d[:, j]), color=col, ls="--", lw=1, label=f"q{j + 1} desired")
-        ax.plot(res.t, np.degrees(res.q[:, j]), color=col, label=f"q{j + 1} measured")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("joint angle (deg)")
-    ax.set_title(title)
-    ax.legend(ncol=2, fontsize=8)
-    fig.tight_layout()
+    """Measured and desired joint angles against time, one panel a joint (Figs. 5, 12); the first period,
+    which the circle's error metrics leave out, shaded."""
+    (res,) = _check_runs([res], "circle")
+    col = style.color(_name(res))
+    with style.figure_style():
+        fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+        for j, ax in enumerate(axes):
+            style.shade_excluded(ax, res.t[0], res.meta["period_s"], "first period: not in the error metrics")
+            ax.plot(res.t, np.degrees(res.q_d[:, j]), color=style.REFERENCE, ls="--", lw=1.2, label="desired")
+            ax.plot(res.t, np.degrees(res.q[:, j]), color=col, ls=style.joint_style(j),
+                    label=f"{style.label(_name(res))}, measured")  # fmt: skip
+            ax.set_ylabel(f"q{j + 1} (deg)")
+        _legend(axes[0], loc="upper right", ncol=3)
+        axes[-1].set_xlabel("t (s)")
+        axes[0].set_title(title)
+        axes[-1].set_xlim(res.t[0], res.t[-1])
+        fig.tight_layout()
     return fig
 
 
-def fig_tip_errors(results: dict, title: str, ymax_mm: float | None = None):
-    """Tip position error ``|r_d - r|`` against time for several runs (Figs. 6, 13)."""
-    fig, ax = plt.subplots(figsize=(8, 3.6))
-    for label, res in results.items():
-        ax.plot(res.t, 1e3 * res.tip_error, label=label)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("|r_d - r| (mm)")
-    if ymax_mm is not None:
-        ax.set_ylim(0, ymax_mm)
-    ax.set_title(title)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+def circle_error_ylim_mm(runs) -> float:
+    """The error scale of Figs. 6 and 13 (mm): the largest tip error of ``runs`` (method 1's, for the
+    paper's 'the same scale was used as in fig. 6') with a quarter of room, rounded up to 5 mm."""
+    runs = _check_runs(runs, "circle")
+    top = 1.25e3 * max(float(res.tip_error.max()) for res in runs)
+    return 5.0 * math.ceil(top / 5.0)
+
+
+def fig_tip_errors(runs, title: str, ymax_mm: float | None = None):
+    """Tip error ``|r_d - r|`` against time, a panel per circle period, a line per controller (Figs. 6, 13).
+
+    The first period, which ``rms_error_mm`` and ``max_error_mm`` leave out
+    (:func:`pbsm.scenarios.metrics.circle_metrics`), is shaded; a dotted line is each run's rms over the
+    rest.  ``ymax_mm``: the error scale (default :func:`circle_error_ylim_mm` of ``runs``).
+    """
+    runs = _check_runs(runs, "circle")
+    periods = sorted({res.meta["period_s"] for res in runs}, reverse=True)
+    ymax_mm = circle_error_ylim_mm(runs) if ymax_mm is None else ymax_mm
+    if not (math.isfinite(ymax_mm) and ymax_mm > 0):
+        raise ValueError(f"ymax_mm {ymax_mm!r} is not allowed; it must be a finite number > 0 (mm)")
+    with style.figure_style():
+        fig, axes = plt.subplots(len(periods), 1, figsize=(9, 2.6 + 1.7 * len(periods)), sharex=True, squeeze=False)
+        for ax, period in zip(axes[:, 0], periods, strict=True):
+            style.shade_excluded(ax, 0.0, period, "first period: not in the rms")
+            for res in (r for r in runs if r.meta["period_s"] == period):
+                c = _name(res)
+                err = 1e3 * res.tip_error
+                ax.plot(res.t, err, color=style.color(c), lw=1.2, label=style.label(c))
+                later = res.t >= period
+                rms = float(np.sqrt(np.mean(err[later] ** 2)))
+                ax.plot(res.t[later][[0, -1]], [rms, rms], color=style.color(c), ls=":", lw=1.5,
+                        label=f"rms {rms:.1f} mm")  # fmt: skip
+            ax.set_ylim(0.0, ymax_mm)
+            ax.set_ylabel("|r_d - r| (mm)")
+            ax.set_title(f"period {period:g} s", loc="left")
+            _legend(ax, loc="upper right", ncol=2)
+        axes[-1, 0].set_xlabel("t (s)")
+        fig.suptitle(title)
+        fig.tight_layout()
     return fig
 
 
-def fig_step(results: dict, title: str):
-    """Joint angles answering the step of q1 (Figs. 7, 8, 14)."""
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    first = next(iter(results.values()))
-    for j, ax in enumerate(axes):
-        ax.plot(first.t, np.degrees(first.q_d[:, j]), "k--", lw=1, label="desired")
-        for label, res in results.items():
-            ax.plot(res.t, np.degrees(res.q[:, j]), label=label)
-        ax.set_ylabel(f"q{j + 1} (deg)")
-        _events(ax, first)
-    axes[0].legend(fontsize=8)
-    axes[1].set_xlabel("t (s)")
-    axes[0].set_title(title)
-    fig.tight_layout()
+def step_limits_deg(exp: Experiments) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The angle limits (deg) of every step figure (Figs. 7, 8, 14), from the step's set points: q1 from a
+    quarter of the step below the low set point to a quarter above the high one; q2 the same span
+    centred on its held set point, so both joints are drawn to one scale."""
+    s = exp.step
+    pad = 0.25 * abs(s.q1_high_deg - s.q1_low_deg)
+    lo, hi = min(s.q1_low_deg, s.q1_high_deg) - pad, max(s.q1_low_deg, s.q1_high_deg) + pad
+    half = 0.5 * (hi - lo)
+    return (lo, hi), (s.q2_deg - half, s.q2_deg + half)
+
+
+def fig_step(runs, exp: Experiments, title: str):
+    """Both joints answering the steps of q1 (Figs. 7, 8, 14), every run on the same axes, the limits of
+    :func:`step_limits_deg` (the same for every controller and notebook); on q2's panel the band within
+    which claim C1 counts the held joint as still."""
+    runs = _check_runs(runs, "step")
+    held = claims.claim("C1").threshold("held_joint_max_deg")
+    first = runs[0]
+    with style.figure_style():
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+        for j, (ax, lim) in enumerate(zip(axes, step_limits_deg(exp), strict=True)):
+            ax.plot(first.t, np.degrees(first.q_d[:, j]), color=style.REFERENCE, ls="--", lw=1.2, label="desired")
+            for k, res in enumerate(runs):
+                ax.plot(res.t, np.degrees(res.q[:, j]), color=style.color(_name(res)), ls=style.joint_style(j),
+                        lw=1.5, zorder=_order(k, len(runs)), label=style.label(_name(res)))  # fmt: skip
+            _events(ax, first, "step of q1")
+            ax.set_ylim(*lim)
+            ax.set_ylabel(f"q{j + 1} (deg)")
+        q2 = exp.step.q2_deg
+        axes[1].axhspan(q2 - held, q2 + held, color=style.EXCLUDED, alpha=0.35, lw=0,
+                        label=f"C1: q2 within {held:g}° of its set point")  # fmt: skip
+        _legend(axes[0], loc="upper right")
+        _legend(axes[1], loc="lower right")
+        axes[1].set_xlabel("t (s)")
+        axes[1].set_xlim(0.0, first.t[-1])
+        axes[0].set_title(title)
+        fig.tight_layout()
     return fig
 
 
-def fig_switch(results: dict, title: str):
-    """Tip coordinates through the discontinuous change of circle (Figs. 9, 15)."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [2, 1]})
-    first = next(iter(results.values()))
-    for i in range(2):
-        axes[0].plot(first.t, 100 * first.r_d[:, i], "k--", lw=1, label="desired" if i == 0 else None)
-    for label, res in results.items():
-        for i, name in enumerate("xy"):
-            axes[0].plot(res.t, 100 * res.r[:, i], label=f"{name}, {label}")
-        axes[1].plot(100 * res.r[:, 0], 100 * res.r[:, 1], lw=1, label=label)
-    axes[1].plot(100 * first.r_d[:, 0], 100 * first.r_d[:, 1], "k--", lw=0.8)
-    _events(axes[0], first)
-    axes[0].set_xlabel("t (s)")
-    axes[0].set_ylabel("tip position (cm)")
-    axes[0].legend(fontsize=7, ncol=2)
-    axes[1].set_aspect("equal")
-    axes[1].set_xlabel("x (cm)")
-    axes[1].set_ylabel("y (cm)")
-    fig.suptitle(title)
-    fig.tight_layout()
+def fig_switch(runs, exp: Experiments, title: str):
+    """The discontinuous change of circle (Figs. 9, 15), every run on the same axes: the tip's x and y
+    against time, its speed, and its path from the switch on.  Drawn from one revolution of the first
+    circle before the switch; that time, which the switch metrics leave out, is shaded."""
+    runs = _check_runs(runs, "switch")
+    first = runs[0]
+    t_sw = exp.switch.switch_time_s
+    t_from = max(float(first.t[0]), t_sw - exp.switch.period_first_s)
+    after = first.t >= t_sw
+    with style.figure_style():
+        fig = plt.figure(figsize=(12, 7))
+        grid = fig.add_gridspec(3, 2, width_ratios=(1.6, 1.0))
+        left = [fig.add_subplot(grid[0, 0])]
+        left += [fig.add_subplot(grid[i, 0], sharex=left[0]) for i in (1, 2)]
+        path = fig.add_subplot(grid[:, 1])
+        for i, ax in enumerate(left[:2]):
+            ax.plot(first.t, 100 * first.r_d[:, i], color=style.REFERENCE, ls="--", lw=1.2, label="desired")
+            ax.set_ylabel(f"tip {'xy'[i]} (cm)")
+        for k, res in enumerate(runs):
+            c, z = _name(res), _order(k, len(runs))
+            kw = {"color": style.color(c), "lw": 1.4, "zorder": z, "label": style.label(c)}
+            for i, ax in enumerate(left[:2]):
+                ax.plot(res.t, 100 * res.r[:, i], **kw)
+            left[2].plot(res.t, np.hypot(*res.dr.T), **kw)
+            win = res.t >= t_sw
+            path.plot(100 * res.r[win, 0], 100 * res.r[win, 1], **kw)
+            path.plot(100 * res.r[win][0, 0], 100 * res.r[win][0, 1], "o", color=style.color(c), ms=7, zorder=z + 1)
+        for ax in left:
+            style.shade_excluded(ax, t_from, t_sw, "before the switch: not in the metrics")
+            _events(ax, first, "switch")
+        left[2].set_ylabel("tip speed (m/s)")
+        left[2].set_xlabel("t (s)")
+        left[2].set_xlim(t_from, first.t[-1])
+        path.plot(100 * first.r_d[after, 0], 100 * first.r_d[after, 1], color=style.REFERENCE, ls="--", lw=1)
+        path.plot(100 * first.r_d[after][0, 0], 100 * first.r_d[after][0, 1], "x", color=style.REFERENCE, ms=11,
+                  mew=2.5, label="desired point just after the switch")  # fmt: skip
+        path.set_aspect("equal")
+        path.set_xlabel("x (cm)")
+        path.set_ylabel("y (cm)")
+        path.set_title("the tip's path from the switch on (o: at the switch)", fontsize=style.LEGEND_FONTSIZE + 1)
+        fig.suptitle(title)
+        bottom = _figure_legend(fig, [*left, path])
+        fig.tight_layout(rect=(0, bottom, 1, 1))
     return fig
 
 
-def fig_push(results: dict, title: str):
-    """Tip distance from the target while pushed and released (Figs. 10, 16)."""
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    first = next(iter(results.values()))
-    for label, res in results.items():
-        axes[0].plot(res.t, 100 * np.hypot(*(res.r - res.r_d).T), label=label)
-        axes[1].plot(res.t, np.hypot(*res.dr.T), label=label)
-    for ax in axes:
-        _events(ax, first)
-        held = first.hand_active
-        ax.fill_between(first.t, 0, 1, where=held, transform=ax.get_xaxis_transform(), color="0.92", lw=0)
-    axes[0].set_ylabel("distance to target (cm)")
-    axes[1].set_ylabel("tip speed (m/s)")
-    axes[1].set_xlabel("t (s)   (grey: hand holding; dashed: release)")
-    axes[0].legend(fontsize=8)
-    axes[0].set_title(title)
-    fig.tight_layout()
+def push_windows(res) -> list[tuple[float, float]]:
+    """The periods ``(start, end)`` (s) the push metrics read: from each release (``res.events``) to the
+    next push (:func:`pbsm.scenarios.metrics.push_metrics`), the last one to the end of the run."""
+    starts = res.t[np.nonzero(np.diff(res.hand_active.astype(int)) == 1)[0] + 1]
+    out = []
+    for tr in res.events:
+        later = starts[starts > tr]
+        out.append((float(tr), float(later[0]) if later.size else float(res.t[-1])))
+    return out
+
+
+def fig_push(runs, exp: Experiments, title: str):
+    """Pushed away and released (Figs. 10, 16), every run on the same axes: the tip's distance from the
+    target and its speed.  The periods the push metrics leave out (the rest before the first push and
+    every drag and hold, up to the release) are shaded."""
+    runs = _check_runs(runs, "push")
+    first = runs[0]
+    target = np.array([exp.push.target_x_m, exp.push.target_y_m])
+    windows = push_windows(first)
+    gaps = [(float(first.t[0]), windows[0][0])] + [(a[1], b[0]) for a, b in zip(windows, windows[1:], strict=False)]
+    with style.figure_style():
+        fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+        for ax in axes:
+            for k, (a, b) in enumerate(gaps):
+                style.shade_excluded(ax, a, b, "at rest or held by the hand: not in the metrics" if k == 0 else None)
+            _events(ax, first, "release")
+        held = np.where(first.hand_active, 100 * np.hypot(*(first.hand[:, 0:2] - target).T), np.nan)
+        axes[0].plot(first.t, held, color="0.3", ls=":", lw=1.5, label="the hand's grip point")
+        for k, res in enumerate(runs):
+            c = _name(res)
+            kw = {"color": style.color(c), "lw": 1.4, "zorder": _order(k, len(runs)), "label": style.label(c)}
+            axes[0].plot(res.t, 100 * np.hypot(*(res.r - target).T), **kw)
+            axes[1].plot(res.t, np.hypot(*res.dr.T), **kw)
+        axes[0].set_ylabel("distance to target (cm)")
+        axes[1].set_ylabel("tip speed (m/s)")
+        axes[1].set_xlabel("t (s)")
+        axes[1].set_xlim(first.t[0], first.t[-1])
+        axes[0].set_title(title)
+        bottom = _figure_legend(fig, axes)
+        fig.tight_layout(rect=(0, bottom, 1, 1))
     return fig
 
 
-def push_animation(man: Manipulator, res, every: int = 40):
-    """The push test as a matplotlib animation: the arm, the target (+) and the hand (square) while it holds."""
-    from matplotlib import animation
+def push_filmstrip(man: Manipulator, runs, exp: Experiments, times=None):
+    """The first push as a filmstrip: a row of frames per run, around the target (the arm, the tip's
+    trail, the target, the hand while it holds, the time), axes in m.  ``times`` (s): the frames
+    (default from the push's timing: half-way through the drag, the release, five moments of the rest)."""
+    runs = _check_runs(runs, "push")
+    p = exp.push
+    if times is None:
+        tr = runs[0].events[0]
+        times = [p.first_push_s + 0.5 * p.drag_s, tr] + [tr + f * p.rest_s for f in (0.04, 0.1, 0.2, 0.4, 0.9)]
+    times = [float(x) for x in times]
+    t0, t1 = float(runs[0].t[0]), float(runs[0].t[-1])
+    bad = [x for x in times if not t0 <= x <= t1]
+    if not times or bad:
+        raise ValueError(f"frame times {bad or times!r} are not allowed; they must lie in the run, {t0:g} to {t1:g} s")
+    target = np.array([p.target_x_m, p.target_y_m])
+    half = p.distance_max_m + 0.03  # the farthest push and a margin
+    with style.figure_style():
+        fig, axes = plt.subplots(len(runs), len(times), figsize=(1.9 * len(times), 2.1 * len(runs) + 0.9),
+                                 sharex=True, sharey=True, squeeze=False)  # fmt: skip
+        for row, res in zip(axes, runs, strict=True):
+            c = _name(res)
+            elbow = np.asarray(arm.elbow_position(man.arm).map(res.t.size)(res.q.T)).T
+            for ax, x in zip(row, times, strict=True):
+                k = min(int(np.searchsorted(res.t, x)), res.t.size - 1)
+                trail = slice(max(0, k - 300), k + 1)
+                ax.plot(res.r[trail, 0], res.r[trail, 1], color=style.color(c), lw=1, alpha=0.7)
+                ax.plot([0, elbow[k, 0], res.r[k, 0]], [0, elbow[k, 1], res.r[k, 1]], "-o", color=style.color(c),
+                        lw=3, ms=5)  # fmt: skip
+                ax.plot(*target, "+", color=style.REFERENCE, ms=14, mew=2)
+                if res.hand_active[k]:
+                    ax.plot(*res.hand[k, 0:2], "s", color="0.3", ms=10, mfc="none", mew=1.5)
+                ax.set_title(f"t = {res.t[k]:.2f} s", fontsize=style.LEGEND_FONTSIZE)
+                ax.set_aspect("equal")
+            row[0].set_ylabel(f"{style.label(c)}\ny (m)", fontsize=style.LEGEND_FONTSIZE)
+        for ax in axes[-1]:
+            ax.set_xlabel("x (m)")
+        axes[0, 0].set_xlim(target[0] - half, target[0] + half)
+        axes[0, 0].set_ylim(target[1] - half, target[1] + half)
+        fig.suptitle("The first push, around the target (+); square: the hand's grip while it holds; "
+                     "thin line: the tip's last 0.3 s")  # fmt: skip
+        fig.tight_layout()
+    return fig
 
-    fig, ax = plt.subplots(figsize=(4.5, 4), dpi=60)
-    elbow = np.asarray(arm.elbow_position(man.arm).map(res.t.size)(res.q.T)).T
-    (links,) = ax.plot([], [], "-o", lw=3, color="C0")
-    (grip,) = ax.plot([], [], "s", color="C3", ms=6)
-    ax.plot(*res.r_d[0], "k+", ms=14)
-    label = ax.text(0.02, 0.95, "", transform=ax.transAxes)
-    ax.set_xlim(-0.05, 0.65)
-    ax.set_ylim(-0.25, 0.4)
-    ax.set_aspect("equal")
-    frames = range(0, res.t.size, every)
 
-    def draw(k):
-        links.set_data([0, elbow[k, 0], res.r[k, 0]], [0, elbow[k, 1], res.r[k, 1]])
-        grip.set_data([res.r[k, 0]], [res.r[k, 1]])
-        grip.set_visible(bool(res.hand_active[k]))  # the hand holds the tip
-        label.set_text(f"t = {res.t[k]:.1f} s")
-        return links, grip, label
+# --------------------------------------------------------------------------- all four side by side
+def fig_overview(results: dict, exp: Experiments):
+    """Every controller on every experiment of the paper, one panel an experiment: the tip error on both
+    circles, q1 and q2 through the steps (the limits of :func:`step_limits_deg`), the tip speed through
+    the trajectory switch and the push test.  ``results``: ``{(experiment, controller, period_s): Result}``
+    (:func:`pbsm.scenarios.experiments.run_all`)."""
+    ctrls = list(dict.fromkeys(k[1] for k in results))
+    slow, fast = exp.circle.period_slow_s, exp.circle.period_fast_s
+    lims = step_limits_deg(exp)
+    with style.figure_style():
+        fig, axes = plt.subplots(3, 2, figsize=(12, 10))
+        panels = [
+            (axes[0, 0], ("circle", slow), lambda r: 1e3 * r.tip_error, f"circle {slow:g} s: |r_d - r| (mm)"),
+            (axes[0, 1], ("circle", fast), lambda r: 1e3 * r.tip_error, f"circle {fast:g} s: |r_d - r| (mm)"),
+            (axes[1, 0], ("step", None), lambda r: np.degrees(r.q[:, 0]), "step: q1 (deg)"),
+            (axes[1, 1], ("step", None), lambda r: np.degrees(r.q[:, 1]), "step: q2 (deg)"),
+            (axes[2, 0], ("switch", None), lambda r: np.hypot(*r.dr.T), "switch: tip speed (m/s)"),
+            (axes[2, 1], ("push", None), lambda r: np.hypot(*r.dr.T), "push: tip speed (m/s)"),
+        ]
+        for ax, (e, p), value, ylabel in panels:
+            for k, c in enumerate(ctrls):
+                res = results[(e, c, p)]
+                ax.plot(res.t, value(res), color=style.color(c), lw=1.1, zorder=_order(k, len(ctrls)))
+            ax.set_ylabel(ylabel)
+            ax.set_xlabel("t (s)")
+        for ax, period in ((axes[0, 0], slow), (axes[0, 1], fast)):
+            style.shade_excluded(ax, 0.0, period, "not in the rms")
+            ax.set_ylim(0.0, circle_error_ylim_mm([results[("circle", c, period)] for c in ctrls]))
+        step = results[("step", ctrls[0], None)]
+        for j, ax in enumerate(axes[1]):
+            ax.plot(step.t, np.degrees(step.q_d[:, j]), color=style.REFERENCE, ls="--", lw=1.2, label="desired")
+            ax.set_ylim(*lims[j])
+            ax.set_xlim(0.0, step.t[-1])
+        t_sw = exp.switch.switch_time_s
+        axes[2, 0].set_xlim(t_sw - exp.switch.period_first_s, results[("switch", ctrls[0], None)].t[-1])
+        style.shade_excluded(axes[2, 0], t_sw - exp.switch.period_first_s, t_sw, "before the switch")
+        windows = push_windows(results[("push", ctrls[0], None)])
+        gaps = [(0.0, windows[0][0])] + [(a[1], b[0]) for a, b in zip(windows, windows[1:], strict=False)]
+        for k, (a, b) in enumerate(gaps):
+            style.shade_excluded(axes[2, 1], a, b, "held by the hand" if k == 0 else None)
+        handles = [plt.Line2D([], [], color=style.color(c), lw=2) for c in ctrls]
+        handles += [
+            plt.Line2D([], [], color=style.REFERENCE, ls="--"),
+            plt.Rectangle((0, 0), 1, 1, color=style.EXCLUDED),
+        ]
+        names = [style.label(c) for c in ctrls] + ["desired", "not in the metrics"]
+        fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=style.LEGEND_FONTSIZE)
+        fig.suptitle("All four controllers on every experiment")
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+    return fig
 
-    anim = animation.FuncAnimation(fig, draw, frames=frames, interval=every, blit=True)
-    plt.close(fig)
-    return anim
+
+OVERVIEW_METRICS = (
+    ("circle (10 s)", "rms_error_mm", "circle 10 s: rms error (mm)"),
+    ("circle (5 s)", "rms_error_mm", "circle 5 s: rms error (mm)"),
+    ("step", "overshoot_deg", "step 30→70°: overshoot (deg)"),
+    ("step", "peak_joint_speed_rad_s", "step: peak joint speed (rad/s)"),
+    ("step", "q2_deviation_down_deg", "step 70→30°: q2 deviation (deg)"),
+    ("switch", "peak_tip_speed_after_switch_m_s", "switch: peak tip speed (m/s)"),
+    ("push", "peak_tip_speed_after_release_m_s", "push: peak speed after release (m/s)"),
+    ("push", "overshoot_mm", "push: overshoot past the target (mm)"),
+)
+"""The metrics of :func:`fig_metric_bars`: ``(run label, metric key, title)``."""
 
 
+def fig_metric_bars(records, metrics=OVERVIEW_METRICS):
+    """A bar per controller for each metric of ``metrics`` (``(run label, key, title)``, run labels as
+    :func:`pbsm.scenarios.experiments.run_label` writes them), from the records of
+    :func:`pbsm.scenarios.experiments.report`; a time or value never reached is drawn as a hatched gap."""
+    by = {(experiments.run_label(r), r["controller"]): r["metrics"] for r in records}
+    ctrls = list(dict.fromkeys(r["controller"] for r in records))
+    cols = 4
+    rows = math.ceil(len(metrics) / cols)
+    with style.figure_style():
+        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.9 * rows), squeeze=False)
+        for ax, (run, key, title) in zip(axes.flat, metrics, strict=False):
+            for i, c in enumerate(ctrls):
+                if (run, c) not in by:
+                    raise ValueError(f"no record of {run} / {c}; the metric {key!r} needs one per controller")
+                v = by[(run, c)][key]
+                if v is None:
+                    ax.bar(i, 0.0, color="none", edgecolor=style.color(c), hatch="//")
+                    ax.annotate("never", (i, 0.0), ha="center", va="bottom", rotation=90)
+                else:
+                    ax.bar(i, v, color=style.color(c), label=style.label(c))
+            ax.set_title(title, fontsize=style.LEGEND_FONTSIZE + 1)
+            ax.set_xticks(range(len(ctrls)), [c.replace("pid-", "PID ") for c in ctrls], rotation=30, ha="right")
+        for ax in list(axes.flat)[len(metrics) :]:
+            ax.set_visible(False)
+        handles = [plt.Rectangle((0, 0), 1, 1, color=style.color(c)) for c in ctrls]
+        fig.legend(handles, [style.label(c) for c in ctrls], loc="lower center", ncol=len(ctrls),
+                   fontsize=style.LEGEND_FONTSIZE)  # fmt: skip
+        fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def fig_claims_ensemble(rows, n_arms: int):
+    """The share of ``n_arms`` drawn arms on which each claim holds, with its 95 % interval and the two
+    leading estimates above the noise floor (``rows``: the ``claims`` of
+    :func:`pbsm.scenarios.ensembles.ensemble_claims`); green if the claim holds on the nominal arm."""
+    share = np.array([r["ensemble"]["holds_fraction"] for r in rows], dtype=float)
+    ci = np.array([r["ensemble"]["ci95"] for r in rows], dtype=float)
+    with style.figure_style():
+        fig, ax = plt.subplots(figsize=(12, 5))
+        ax.bar([r["id"] for r in rows], share, color=["#2ca02c" if r["nominal"]["holds"] else "#d62728" for r in rows])
+        ax.errorbar(range(len(rows)), share, yerr=[share - ci[:, 0], ci[:, 1] - share], fmt="none", ecolor="k",
+                    capsize=3)  # fmt: skip
+        for k, r in enumerate(rows):
+            top = [".".join(d["parameter"].split(".")[-2:]) for d in r["drivers"][:2] if d["above_noise"]]
+            ax.text(k, 1.02, "\n".join(top), ha="center", va="bottom", fontsize=style.LEGEND_FONTSIZE - 1.5,
+                    rotation=90)  # fmt: skip
+        ax.set_ylim(0, 1.9)
+        ax.set_yticks(np.linspace(0, 1, 6))
+        ax.set_ylabel(f"share of {n_arms} arms where it holds")
+        ax.set_title("green: holds on the nominal arm, red: does not; above: the leading estimates")
+        fig.tight_layout()
+    return fig
+
+
+# --------------------------------------------------------------------------- pbsm reproduce
 def paper_figures(results: dict, exp: Experiments) -> dict:
     """Figures 5-16 from a ``{(experiment, controller, period_s): Result}`` mapping (see
-    :func:`pbsm.scenarios.experiments.run_all`); names follow the paper's figure numbers."""
+    :func:`pbsm.scenarios.experiments.run_all`), named after the paper's figure numbers; each PBSMC
+    method's step, switch and push figure beside the PID of its space (Fig. 14 also beside method 1),
+    and the overview of all four controllers (``comparison_all_controllers``)."""
     slow, fast = exp.circle.period_slow_s, exp.circle.period_fast_s
     figs = {}
-    err_max = (
-        1e3 * 1.1 * max(results[("circle", c, p)].tip_error.max() for c in ("method1", "method2") for p in (slow, fast))
-    )
-    for c, (f_joint, f_err, f_step, f_switch, f_push) in {
-        "method1": ("fig05", "fig06", "fig07", "fig09", "fig10"),
-        "method2": ("fig12", "fig13", "fig14", "fig15", "fig16"),
-    }.items():
+    ymax = circle_error_ylim_mm([results[("circle", "method1", p)] for p in (slow, fast)])  # Fig. 6's scale
+    for c, pid, (f_joint, f_err, f_step, f_switch, f_push) in (
+        ("method1", "pid-cartesian", ("fig05", "fig06", "fig07", "fig09", "fig10")),
+        ("method2", "pid-joint", ("fig12", "fig13", "fig14", "fig15", "fig16")),
+    ):
+        n = {k: int(v[3:]) for k, v in zip("jestp", (f_joint, f_err, f_step, f_switch, f_push), strict=True)}
         figs[f"{f_joint}_{c}_circle_joints"] = fig_joint_tracking(
-            results[("circle", c, slow)], f"Fig. {f_joint[3:]}: {c}, circle of period {slow:g} s"
+            results[("circle", c, slow)], f"Fig. {n['j']}: {style.label(c)}, circle of period {slow:g} s"
         )
         figs[f"{f_err}_{c}_circle_errors"] = fig_tip_errors(
-            {f"period {p:g} s": results[("circle", c, p)] for p in (slow, fast)},
-            f"Fig. {f_err[3:]}: {c}, tip error on the circle",
-            ymax_mm=err_max,
+            [results[("circle", c, p)] for p in (slow, fast)],
+            f"Fig. {n['e']}: {style.label(c)}, tip error (scale of Fig. 6)",
+            ymax_mm=ymax,
         )
-        figs[f"{f_step}_{c}_step"] = fig_step({c: results[("step", c, None)]}, f"Fig. {f_step[3:]}: {c}, step of q1")
+        step_runs = [results[("step", c, None)]] + ([results[("step", "method1", None)]] if c == "method2" else [])
+        figs[f"{f_step}_{c}_step"] = fig_step(step_runs, exp, f"Fig. {n['s']}: {style.label(c)}, step of q1")
         figs[f"{f_switch}_{c}_switch"] = fig_switch(
-            {c: results[("switch", c, None)]}, f"Fig. {f_switch[3:]}: {c}, discontinuous change of circle"
+            [results[("switch", k, None)] for k in (c, pid)], exp, f"Fig. {n['t']}: discontinuous change of circle"
         )
         figs[f"{f_push}_{c}_push"] = fig_push(
-            {c: results[("push", c, None)]}, f"Fig. {f_push[3:]}: {c}, pushed and released"
+            [results[("push", k, None)] for k in (c, pid)], exp, f"Fig. {n['p']}: pushed and released"
         )
     figs["fig08_pid_step"] = fig_step(
-        {c: results[("step", c, None)] for c in ("pid-cartesian", "pid-joint")},
-        "Fig. 8: PID + gravity compensation, step of q1",
+        [results[("step", c, None)] for c in ("pid-cartesian", "pid-joint", "method1")],
+        exp,
+        "Fig. 8: PID + gravity compensation, step of q1 (method 1 for comparison)",
     )
+    figs["comparison_all_controllers"] = fig_overview(results, exp)
+    figs["comparison_metrics"] = fig_metric_bars([experiments.report(res, exp) for res in results.values()])
     return figs

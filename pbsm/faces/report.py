@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import math
+
 from pbsm.scenarios.experiments import run_label
 
-__all__ = ["run_label", "format_value", "summary_markdown", "claims_markdown"]
+__all__ = [
+    "run_label",
+    "format_value",
+    "RESOLUTION",
+    "format_metric",
+    "metrics_line",
+    "summary_markdown",
+    "claims_markdown",
+]
 
 
 def format_value(value) -> str:
@@ -14,6 +24,48 @@ def format_value(value) -> str:
     if isinstance(value, bool):
         return "yes" if value else "no"
     return f"{value:.4g}"
+
+
+RESOLUTION = (
+    ("_m_s2", 0.1),
+    ("_rad_s", 0.01),
+    ("_m_s", 0.01),
+    ("_mm", 0.1),
+    ("_deg", 0.01),
+    ("_bar", 0.001),
+    ("_fraction", 0.001),
+    ("_s", 0.01),
+)
+"""The printed resolution of a metric by the unit its name ends with (the first suffix that matches):
+coarse enough that a notebook's printed value does not change with the CPU or BLAS, fine enough for
+the comparisons the notebooks make."""
+
+
+def format_metric(key: str, value) -> str:
+    """A metric for a notebook's output: rounded to the :data:`RESOLUTION` of its unit, ``< r`` below the
+    resolution ``r`` (never rounding-level noise), ``never`` for a time never reached, yes/no."""
+    if value is None:
+        return "never"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    res = next((r for suffix, r in RESOLUTION if key.endswith(suffix)), None)
+    if res is None:
+        raise ValueError(f"metric {key!r} has no known unit suffix ({', '.join(s for s, _ in RESOLUTION)})")
+    if abs(value) < res:
+        return f"< {res:g}"
+    decimals = max(0, -math.floor(math.log10(res)))
+    return f"{value:.{decimals}f}"
+
+
+def metrics_line(rec: dict, keys=None) -> str:
+    """``step / method1: overshoot_deg < 0.01, rise_time_s 1.04``: the ``keys`` (default all) of a record of
+    :func:`pbsm.scenarios.experiments.report`, each by :func:`format_metric`."""
+    m = rec["metrics"]
+    keys = list(m) if keys is None else list(keys)
+    missing = [k for k in keys if k not in m]
+    if missing:
+        raise ValueError(f"metric {missing[0]!r} is not in the record of {run_label(rec)}; it has {', '.join(m)}")
+    return f"{run_label(rec)} / {rec['controller']}: " + ", ".join(f"{k} {format_metric(k, m[k])}" for k in keys)
 
 
 def summary_markdown(records: list[dict], title: str = "Metrics of every experiment and controller") -> str:
