@@ -384,13 +384,14 @@ def fig_joint_tracking(res, title: str):
             style.shade_excluded(ax, res.t[0], res.meta["period_s"], "first period: not in the error metrics")
             ax.plot(res.t, np.degrees(res.q_d[:, j]), color=style.REFERENCE, ls="--", lw=1.2, label="desired")
             ax.plot(res.t, np.degrees(res.q[:, j]), color=col, ls=style.joint_style(j),
-                    label=f"{style.label(_name(res))}, measured")  # fmt: skip
+                    label=f"{style.label(_name(res))}, measured (q2 dashed)" if j else
+                    f"{style.label(_name(res))}, measured")  # fmt: skip
             ax.set_ylabel(f"q{j + 1} (deg)")
-        _legend(axes[0], loc="upper right", ncol=3)
         axes[-1].set_xlabel("t (s)")
         axes[0].set_title(title)
         axes[-1].set_xlim(res.t[0], res.t[-1])
-        fig.tight_layout()
+        bottom = _figure_legend(fig, axes)
+        fig.tight_layout(rect=(0, bottom, 1, 1))
     return fig
 
 
@@ -708,22 +709,23 @@ def fig_metric_bars(records, metrics=OVERVIEW_METRICS):
 def fig_claims_ensemble(rows, n_arms: int):
     """The share of ``n_arms`` drawn arms on which each claim holds, with its 95 % interval and the two
     leading estimates above the noise floor (``rows``: the ``claims`` of
-    :func:`pbsm.scenarios.ensembles.ensemble_claims`); green if the claim holds on the nominal arm."""
+    :func:`pbsm.scenarios.ensembles.ensemble_claims`); dark if the claim holds on the nominal arm."""
     share = np.array([r["ensemble"]["holds_fraction"] for r in rows], dtype=float)
     ci = np.array([r["ensemble"]["ci95"] for r in rows], dtype=float)
     with style.figure_style():
         fig, ax = plt.subplots(figsize=(12, 5))
-        ax.bar([r["id"] for r in rows], share, color=["#2ca02c" if r["nominal"]["holds"] else "#d62728" for r in rows])
+        holds = [r["nominal"]["holds"] for r in rows]  # greys: no controller's colour
+        ax.bar([r["id"] for r in rows], share, color=["0.35" if h else "0.8" for h in holds], edgecolor="0.2")
         ax.errorbar(range(len(rows)), share, yerr=[share - ci[:, 0], ci[:, 1] - share], fmt="none", ecolor="k",
                     capsize=3)  # fmt: skip
         for k, r in enumerate(rows):
             top = [".".join(d["parameter"].split(".")[-2:]) for d in r["drivers"][:2] if d["above_noise"]]
-            ax.text(k, 1.02, "\n".join(top), ha="center", va="bottom", fontsize=style.LEGEND_FONTSIZE - 1.5,
+            ax.text(k, 1.02, "\n".join(top), ha="center", va="bottom", fontsize=style.LEGEND_FONTSIZE,
                     rotation=90)  # fmt: skip
-        ax.set_ylim(0, 1.9)
+        ax.set_ylim(0, 2.1)
         ax.set_yticks(np.linspace(0, 1, 6))
         ax.set_ylabel(f"share of {n_arms} arms where it holds")
-        ax.set_title("green: holds on the nominal arm, red: does not; above: the leading estimates")
+        ax.set_title("dark: holds on the nominal arm, light: does not; above: the leading estimates")
         fig.tight_layout()
     return fig
 
