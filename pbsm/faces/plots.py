@@ -142,7 +142,7 @@ def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 
         ax.set_title(f"gravity-compensation dp_{j + 1} (bar)")
         fig.colorbar(im, ax=ax)
     axes[0].set_ylabel("q2 (deg)")
-    axes[0].legend(loc="lower left", fontsize=8)
+    axes[0].legend(loc="lower left", fontsize=style.LEGEND_FONTSIZE)
     fig.tight_layout()
     return fig
 
