@@ -211,3 +211,9 @@ def test_a_metric_without_a_unit_is_refused_and_a_missing_key_named():
     with pytest.raises(ValueError, match="'rise_time_s' is not in the record of step"):
         report.metrics_line(rec, ["rise_time_s"])
     assert math.isfinite(report.RESOLUTION[0][1])
+
+
+def test_a_schematic_of_a_law_without_a_proxy_zone_is_refused(man, ctl, exp):
+    pid_like = dataclasses.replace(ctl, method2=dataclasses.replace(ctl.method2, limit=math.inf))
+    with pytest.raises(ValueError, match="method2 with Kp = 2.0 and dp_lm = inf has no proxy zone to draw"):
+        plots.fig11_proxy_joint(man, exp, pid_like)

@@ -216,17 +216,27 @@ def _base(ax):
     ax.plot(0.0, 0.0, "o", color="0.3", ms=8)
 
 
+def _check_zone(gains, name: str, limit: str):
+    """``gains`` if its PID-like zone ``limit / Kp`` is a finite size (Kp > 0, a finite limit)."""
+    if not (gains.kp > 0 and math.isfinite(gains.limit)):
+        raise ValueError(
+            f"{name} with Kp = {gains.kp!r} and {limit} = {gains.limit!r} has no proxy zone to draw; "
+            f"the schematic needs Kp > 0 and a finite {limit}"
+        )
+    return gains
+
+
 def fig02_proxy_cartesian(man: Manipulator, exp: Experiments, ctl: Controllers | None = None):
     """Fig. 2: the idea of PBSMC on this arm, Cartesian (method 1): the proxy, a point at the tip's side,
     pulled towards the desired point by the sliding mode ``F_a = F sgn(s)`` (eqs. 1-2) and coupled to the
     tip by the PID coupling ``F_c`` (eq. 3), whose torque ``tau = J^T F_c`` the joints apply.
 
-    Drawn at the first hold of the push test (the hand holds the tip away from the target); the proxy is
-    where it sits once it slides: ``F / Kp`` (Table I (a)) from the tip towards the target, or on the
-    target if that is nearer.
+    Drawn at the hold of the push test of :func:`proxy_situation` (the hand holds the tip away from the
+    target); the proxy is where it sits once it slides: ``F / Kp`` (Table I (a)) from the tip towards the
+    target, or on the target if that is nearer.
     """
     ctl = ctl if ctl is not None else load_controllers()
-    g = ctl.method1
+    g = _check_zone(ctl.method1, "method1", "F")
     q, _, r, r_d = proxy_situation(man, exp)
     zone = g.limit / g.kp  # |F_c| reaches F when the proxy is F / Kp from the tip (P part alone)
     r_p = r + _clip_norm(r_d - r, zone)
@@ -274,13 +284,13 @@ def fig11_proxy_joint(man: Manipulator, exp: Experiments, ctl: Controllers | Non
     the sliding mode (eq. 17) and coupled to the real link by a torsional PID-type coupling (eq. 18) that
     acts on Delta-p directly (eqs. 19-22).
 
-    Drawn at the first hold of the push test, like Fig. 2; each proxy link is where it sits once it
-    slides: ``Delta-p_lm / Kp`` (Table I (b)) from its real link towards the desired angle, or on the
-    desired angle if that is nearer.  Joint 2's angles are relative to link 1, so its desired and proxy
-    links are drawn from the real elbow.
+    Drawn at the hold of the push test of :func:`proxy_situation`, like Fig. 2; each proxy link is where
+    it sits once it slides: ``Delta-p_lm / Kp`` (Table I (b)) from its real link towards the desired
+    angle, or on the desired angle if that is nearer.  Joint 2's angles are relative to link 1, so its
+    desired and proxy links are drawn from the real elbow.
     """
     ctl = ctl if ctl is not None else load_controllers()
-    g = ctl.method2
+    g = _check_zone(ctl.method2, "method2", "dp_lm")
     q, q_d, _, _ = proxy_situation(man, exp)
     zone = g.limit / g.kp  # rad
     q_p = q + np.clip(q_d - q, -zone, zone)
