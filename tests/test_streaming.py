@@ -25,6 +25,24 @@ def test_threaded_batch_is_the_single_runs_bit_for_bit(man, ctl, exp):
     assert not np.array_equal(batch[0].q, batch[1].q)  # the runs differ
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_reduced_batch_is_the_runs_reduced_in_one_runs_memory(man, ctl, exp, threads):
+    spec = controllers.CONTROLLERS["method2"]
+    gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
+    mus = sweep.run_model_errors(ctl, 5, 2)
+    ref = experiments.reference("circle", man, exp).head(2300)
+    full = simulate.simulate_batch(man, ctl, spec, ref, gains, mus, threads=threads)
+    kept = simulate.simulate_batch(
+        man, ctl, spec, ref, gains, mus, threads=threads, reduce=lambda r: (r.q[-1].copy(), float(r.tip_error.max()))
+    )
+    for res, (q_end, worst) in zip(full, kept, strict=True):
+        assert np.array_equal(res.q[-1], q_end) and worst == float(res.tip_error.max())
+    with pytest.raises(ValueError, match="shares the run's memory"):
+        simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, :2], reduce=lambda r: {"tip": r.r})
+    with pytest.raises(ValueError, match="reduce 3 is not allowed"):
+        simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, :2], reduce=3)
+
+
 def test_run_i_is_the_same_whatever_the_number_of_runs(ctl):
     five = sweep.run_model_errors(ctl, 5, 3)
     assert np.array_equal(sweep.run_model_errors(ctl, 2, 3), five[:, :2])

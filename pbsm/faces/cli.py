@@ -396,7 +396,7 @@ def _bench(args) -> int:
     print(f"batch: {b['runs']} runs x {b['sim_duration_s']:g} s, simulated s per wall s (best thread count)")
     print(
         f"  {'pbsm-compiled':18s} {b['sim_s_per_wall_s']:8.0f}  ({b['wall_s']:.3g} s, {b['threads']} thread(s), "
-        "the single run's library)"
+        "the single run's library, each run reduced to its tip path as it ends)"
     )
     for name, p in rec["batch_peers"].items():
         print(

@@ -16,6 +16,7 @@ import concurrent.futures
 import functools
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -425,7 +426,11 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
     """
     n = len(ref)
     refs = np.empty((n_pad, 8))
-    np.concatenate([ref.q_d, ref.dq_d, ref.r_d, ref.dr_d], axis=1, out=refs[:n])
+    # each (n, 2) part written as one complex column: a strided copy of 16-byte items is about four
+    # times faster than NumPy's copy of pairs of doubles into every eighth and ninth place
+    pairs = refs.view(np.complex128)
+    for i, part in enumerate((ref.q_d, ref.dq_d, ref.r_d, ref.dr_d)):
+        pairs[:n, i] = np.ascontiguousarray(part, dtype=float).view(np.complex128)[:, 0]
     refs[n:] = refs[n - 1]
     hands = ref.hand if n == n_pad else np.zeros((n_pad, 4))
     if n != n_pad:
@@ -572,37 +577,79 @@ def simulate_batch(
     threads: int = 1,
     meta: dict | None = None,
     model_man: Manipulator | None = None,
-) -> list[Result]:
+    reduce: Callable[[Result], object] | None = None,
+) -> list:
     """Run one closed loop per column of ``mus`` (N_MODEL_ERROR x B), each through the compiled chunk function.
 
     ``threads > 1`` runs that many closed loops at a time on as many threads (the compiled function
     runs outside the GIL, each thread with its own work memory).  The inputs are laid out once for
-    all the runs; the results are views of two arrays of the batch, 35 doubles a sample and run.
+    all the runs.  Returns the :class:`Result` of every run: views of two arrays of the batch, 40
+    doubles a sample and run.
+
+    With ``reduce``, returns ``reduce(result)`` of every run instead, and keeps no time series: each
+    thread runs its loops in one pair of arrays of a single run, reused from run to run (memory per
+    thread constant, and in cache), and ``result`` is valid only inside ``reduce``, which must copy
+    what it keeps (a returned array that shares the run's memory is refused).
     """
     controller = get_controller(controller)
     mus = np.asarray(mus, dtype=float)
     gains = _check(controller, gains, mus)
     if not (isinstance(threads, int) and threads >= 1):
         raise ValueError(f"threads {threads!r} is not allowed; it must be a positive integer")
+    if reduce is not None and not callable(reduce):
+        raise ValueError(f"reduce {reduce!r} is not allowed; it must be a function of a Result, or None")
     fn = chunk_runner(man, ctl, controller, True, _has_payload(ref), model_man).fn
     n = len(ref)
     n_pad = n + (-n) % CHUNK
     refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n_pad)
-    # one block for all the runs: large enough for transparent huge pages, so that writing the
-    # results costs a page fault per 2 MB rather than per 4 kB
-    states_all = np.empty((mus.shape[1], n_pad + 1, x0.size))
-    y_all = np.empty((mus.shape[1], n_pad, fn.size1_out(1)))
+    shape_x, shape_y = (n_pad + 1, x0.size), (n_pad, fn.size1_out(1))
+    if reduce is None:
+        # one block for all the runs: large enough for transparent huge pages, so that writing the
+        # results costs a page fault per 2 MB rather than per 4 kB
+        states_all = np.empty((mus.shape[1], *shape_x))
+        y_all = np.empty((mus.shape[1], *shape_y))
 
-    def one(b: int) -> Result:
+    def one(b: int):
         mu = np.ascontiguousarray(mus[:, b])
-        states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
-        return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
+        out = (states_all[b], y_all[b]) if reduce is None else _run_arrays(shape_x, shape_y)
+        states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
+        res = _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
+        if reduce is None:
+            return res
+        kept = reduce(res)
+        if _shares(kept, out):
+            raise ValueError(
+                "reduce returned an array that shares the run's memory, which the next run overwrites; "
+                "return a copy (e.g. res.r.copy()) or numbers"
+            )
+        return kept
 
     if threads == 1 or mus.shape[1] == 1:
         return [one(b) for b in range(mus.shape[1])]
     if threads not in _POOLS:
         _POOLS[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="pbsm-batch")
     return list(_POOLS[threads].map(one, range(mus.shape[1])))
+
+
+def _run_arrays(shape_x: tuple, shape_y: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """This thread's state and output arrays of one run of these shapes, reused by its next runs."""
+    runs = _LOCAL.__dict__.setdefault("run_arrays", {})
+    key = (shape_x, shape_y)
+    if key not in runs:
+        runs.clear()  # one pair per thread: a new length replaces the last
+        runs[key] = (np.empty(shape_x), np.empty(shape_y))
+    return runs[key]
+
+
+def _shares(kept, arrays) -> bool:
+    """Whether ``kept`` (an array, or a tuple, list or dict of them) shares memory with ``arrays``."""
+    if isinstance(kept, np.ndarray):
+        return any(np.shares_memory(kept, a) for a in arrays)
+    if isinstance(kept, (tuple, list)):
+        return any(_shares(k, arrays) for k in kept)
+    if isinstance(kept, dict):
+        return any(_shares(k, arrays) for k in kept.values())
+    return False
 
 
 def replay_tip(man: Manipulator, res: Result, substeps: int) -> np.ndarray:

@@ -4,9 +4,9 @@ Per run, every error of :class:`pbsm.params.ModelError` is drawn from the distri
 ``[sweep]`` in ``models/controllers.toml`` (:func:`sample_model_errors`), with run ``i``'s own
 generator spawned from the sweep's seed (:func:`run_model_errors`), so that run ``i`` is the same
 whatever the number of runs; the 10 s and 5 s circles and the step run in batches of
-:data:`BATCH_RUNS` through one batched, compiled function per experiment
-(:func:`pbsm.scenarios.simulate.simulate_batch`), and each batch is reduced to its metrics before the next, so
-that memory does not grow with the number of runs.
+:data:`BATCH_RUNS` through the compiled closed loop (:func:`pbsm.scenarios.simulate.simulate_batch`),
+each run reduced to its metrics as it ends, in arrays of one run that each thread reuses, so that
+memory neither grows with the number of runs nor with the batch.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ __all__ = [
 
 SWEEP_EXPERIMENTS = ("circle (10 s)", "circle (5 s)", "step")
 BATCH_RUNS = 32
-"""Runs simulated side by side: memory is about ``BATCH_RUNS x 5.6 MB`` for a 20 s experiment."""
+"""Runs per task (a Dask task, or a progress step): each thread keeps one run's arrays, 5.6 MB for a 20 s experiment."""
 MODEL_ERROR_NAMES = tuple(
     f.name.removesuffix("_deg") + ("_rad" if f.name.endswith("_deg") else "") for f in dataclasses.fields(ModelError)
 )
@@ -88,15 +88,19 @@ def summarize(values) -> dict:
 
 
 def _batch_metrics(man, ctl, spec, ref, gains, mus, threads, period, after, keep, model_man=None) -> dict:
-    """The metrics of the first ``keep`` runs of one batch; its time series are dropped on return."""
-    rms, speed = [], []
-    for r in simulate_batch(man, ctl, spec, ref, gains, mus, threads=threads, model_man=model_man)[:keep]:
+    """The metrics of the first ``keep`` runs of one batch, each reduced as it ends (no time series kept)."""
+
+    def reduce(r):
         if period:
-            rms.append(metrics.circle_metrics(r, period)["rms_error_mm"])
+            rms = metrics.circle_metrics(r, period)["rms_error_mm"]
         else:
-            rms.append(1e3 * float(np.sqrt(np.mean(r.tip_error[after] ** 2))))
-        speed.append(metrics.common_metrics(r)["peak_tip_speed_m_s"])
-    return {"rms": rms, "speed": speed}
+            rms = 1e3 * float(np.sqrt(np.mean(r.tip_error[after] ** 2)))
+        return rms, metrics.common_metrics(r)["peak_tip_speed_m_s"]
+
+    kept = simulate_batch(
+        man, ctl, spec, ref, gains, mus[:, :keep], threads=threads, model_man=model_man, reduce=reduce
+    )
+    return {"rms": [k[0] for k in kept], "speed": [k[1] for k in kept]}
 
 
 def model_error_sweep(
@@ -142,8 +146,6 @@ def model_error_sweep(
         for start in range(0, runs, size):
             batch = mus[:, start : start + size]
             done = batch.shape[1]
-            if done < size:  # the last batch is filled up with its last run (not recorded)
-                batch = np.hstack([batch, np.repeat(batch[:, -1:], size - done, axis=1)])
             jobs.append((len(contexts) - 1, batch, done))
     if client is None:
         results = []

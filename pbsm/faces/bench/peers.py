@@ -174,16 +174,21 @@ def batch_model_errors(case: Case, runs: int, rng: np.random.Generator) -> np.nd
 
 
 def batched(case: Case, runs: int, n: int, rng: np.random.Generator, threads: int = 1):
-    """``runs`` closed loops with sampled model errors through one mapped, compiled function
-    (:func:`pbsm.scenarios.simulate.simulate_batch`); returns the wall time and the final states (20 x runs)."""
+    """``runs`` closed loops with sampled model errors (:func:`pbsm.scenarios.simulate.simulate_batch`),
+    each reduced as it ends to what the compiled peers' batches return: its tip path and its final
+    state.  Returns the wall time and the final states (q, dq: 4 x runs)."""
     mus = batch_model_errors(case, runs, rng)
     short = case.ref.head(n)
-    simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads)  # compiled once
-    wall, results = _timed(
-        lambda: simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads)
-    )
-    final = np.column_stack([np.concatenate([r.q[-1], r.dq[-1]]) for r in results])
-    return wall, final
+
+    def keep(res):
+        return np.concatenate([res.q[-1], res.dq[-1]]), res.r.copy()
+
+    def call():
+        return simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads, reduce=keep)
+
+    call()  # compiled once
+    wall, kept = _timed(call)
+    return wall, np.column_stack([k[0] for k in kept])
 
 
 class _empty_cache:

@@ -1,8 +1,8 @@
 """Run the speed comparison and return the record that ``pbsm bench --json`` writes.
 
-All timings in one process on one machine.  The fast implementations (pbsm compiled, the Numba and
-JAX peers, the pure C loop) are timed in alternating rounds, so that a busy machine slows them
-alike; every figure is the median of the rounds.
+All timings in one process on one machine.  The fast implementations (pbsm compiled, the Numba
+peer, the pure C loops) are timed in alternating rounds, so that a busy machine slows them alike;
+the JAX peer in rounds of its own (:data:`APART`); every figure is the median of the rounds.
 """
 
 from __future__ import annotations
@@ -23,6 +23,13 @@ from pbsm.scenarios import experiments
 NAMES = ("pbsm-compiled", "pbsm-vm", "python-control", "scipy-solve-ivp", "numpy-loop")
 OPTIONAL = {"numba": ("pbsm.faces.bench.numba_peer", "numba"), "jax": ("pbsm.faces.bench.jax_peer", "jax")}
 """The peers that need the ``bench`` extra: name -> (module, the package it needs)."""
+
+
+APART = ("jax",)
+"""Peers timed in rounds of their own: XLA's thread pool keeps spinning for a while after each call and
+slowed whatever ran next in the same process by a third (measured: pbsm's 10 s run from 7.7 to 11 ms
+right after a JAX call, back to 7.5 ms once it stopped), which alternating rounds would charge to the
+others."""
 
 
 def _ahead(r, peer, what):
@@ -101,12 +108,16 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
     peers.pbsm_run(case, n_full, True)  # warm: compiled and loaded once
     tmp = tempfile.TemporaryDirectory()
     exe = peers.c_loop_build(case, Path(tmp.name))
-    say("pbsm-compiled, " + ", ".join(fast) + (", " if fast else "") + "C loop (alternating rounds)")
+    alternating = {k: p for k, p in fast.items() if k not in APART}
+    say("pbsm-compiled, " + "".join(f"{k}, " for k in alternating) + "C loop (alternating rounds)")
     single = {"pbsm-compiled": lambda: peers.pbsm_run(case, n_full, True)}
-    single.update({name: (lambda p=p: p.run(n_full)) for name, p in fast.items()})
+    single.update({name: (lambda p=p: p.run(n_full)) for name, p in alternating.items()})
     single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe, record=True)[:2]
     single["c-kernel"] = lambda: peers.c_loop_run(case, n_full, exe)
     timed = _rounds(single, 3 if quick else 9)
+    for name in (k for k in fast if k in APART):
+        say(f"{name} (its own rounds)")
+        timed.update(_rounds({name: lambda p=fast[name]: p.run(n_full)}, 3))
     tips_ref = timed["pbsm-compiled"][1]
     impl = {"pbsm-compiled": (timed["pbsm-compiled"][0], duration, tips_ref)}
     say("pbsm-vm")
@@ -166,12 +177,15 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
         return np.random.default_rng(seed)  # the same sampled model errors for every implementation
 
     batch = {f"pbsm-compiled/{t}": (lambda t=t: peers.batched(case, runs, n_full, rng(), t)) for t in (1, 2)}
+    apart = {}
     for name, p in fast.items():
         for t in (1, 2) if name == "numba" else (1,):
-            batch[f"{name}/{t}"] = lambda p=p, t=t: p.batch(runs, n_full, rng(), t)
-    for fn in batch.values():
+            (apart if name in APART else batch)[f"{name}/{t}"] = lambda p=p, t=t: p.batch(runs, n_full, rng(), t)
+    for fn in (*batch.values(), *apart.values()):
         fn()  # compiled (and JIT-compiled) once before the rounds
     timed = _rounds(batch, 2 if quick else 3, warm=1 if quick else 2)
+    if apart:
+        timed.update(_rounds(apart, 2 if quick else 3, warm=1 if quick else 2))
     rec["batch_threads"] = {k.split("/")[1]: v[0] for k, v in timed.items() if k.startswith("pbsm-compiled/")}
 
     def best(name):
