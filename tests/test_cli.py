@@ -34,7 +34,7 @@ def test_reproduce_writes_every_figure_and_the_metrics(tmp_path):
     names = {p.name for p in out.glob("*.png")}
     expected = {"fig03_configuration.png", "fig04_torque_functions.png", "fig08_pid_step.png"}
     expected |= {"fig02_proxy_cartesian.png", "fig11_proxy_joint.png"}  # the schematics of the proxy
-    expected |= {"comparison_all_controllers.png", "comparison_metrics.png"}
+    expected |= {"comparison_all_controllers.png", "comparison_metrics.png", "comparison_push_filmstrip.png"}
     expected |= {
         f"fig{n:02d}_method1_{w}.png"
         for n, w in ((5, "circle_joints"), (6, "circle_errors"), (7, "step"), (9, "switch"), (10, "push"))

@@ -229,19 +229,20 @@ def _reproduce(args) -> int:
             plt.close(fig)
             written.append(f"{name}.png")
 
+        sets = params.apply_overrides(_overrides(args), man, ctl, exp)  # the files with every --set
         for name, make in plots.MODEL_FIGURES.items():
-            save(name, make(man, exp))
+            save(name, make(sets.man, sets.ctl, sets.exp))
         results = experiments.run_all(
             man, ctl, exp, progress=lambda it: tqdm(it, desc="experiments", unit="run"), overrides=_overrides(args)
         )
-        exp = params.apply_overrides(_overrides(args), man, ctl, exp).exp
-        for name, fig in plots.paper_figures(results, exp).items():
+        exp = sets.exp
+        for name, fig in plots.paper_figures(results, exp, sets.man).items():
             save(name, fig)
         records = [experiments.report(res, exp) for res in results.values()]
         atomic.write_file(stage / "metrics.json", _json_text(records))
         atomic.write_file(stage / "summary.md", report.summary_markdown(records))
         written += ["metrics.json", "summary.md"]
-        sets = params.apply_overrides(_overrides(args), man, ctl, exp)  # the claims on the nominal arm, these sets
+        # the claims on the nominal arm, these sets
         evidence = claims.nominal_evidence(
             sets.man, sets.ctl, exp, progress=lambda it: tqdm(it, desc="claims", unit="run"), paper_records=records
         )

@@ -182,9 +182,10 @@ def ppam_functions(l0_over_R: float, n: int = 60):
 
 
 MODEL_FIGURES = {
-    "fig03_configuration": lambda man, exp: fig03_configuration(man, exp),
-    "fig04_torque_functions": lambda man, exp: fig04_torque_functions(man),
+    "fig03_configuration": lambda man, ctl, exp: fig03_configuration(man, exp),
+    "fig04_torque_functions": lambda man, ctl, exp: fig04_torque_functions(man),
 }
+"""The figures of the model alone, ``name -> make(man, ctl, exp)`` (the schematics of the proxy are added below)."""
 
 
 def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 61):
@@ -402,8 +403,8 @@ def fig11_proxy_joint(man: Manipulator, exp: Experiments, ctl: Controllers | Non
     return fig
 
 
-MODEL_FIGURES["fig02_proxy_cartesian"] = lambda man, exp: fig02_proxy_cartesian(man, exp)
-MODEL_FIGURES["fig11_proxy_joint"] = lambda man, exp: fig11_proxy_joint(man, exp)
+MODEL_FIGURES["fig02_proxy_cartesian"] = lambda man, ctl, exp: fig02_proxy_cartesian(man, exp, ctl)
+MODEL_FIGURES["fig11_proxy_joint"] = lambda man, ctl, exp: fig11_proxy_joint(man, exp, ctl)
 
 
 # --------------------------------------------------------------------------- experiments
@@ -809,11 +810,13 @@ def fig_claims_ensemble(rows, n_arms: int):
 
 
 # --------------------------------------------------------------------------- pbsm reproduce
-def paper_figures(results: dict, exp: Experiments) -> dict:
+def paper_figures(results: dict, exp: Experiments, man: Manipulator | None = None) -> dict:
     """Figures 5-16 from a ``{(experiment, controller, period_s): Result}`` mapping (see
     :func:`pbsm.scenarios.experiments.run_all`), named after the paper's figure numbers; each PBSMC
     method's step, switch and push figure beside the PID of its space (Fig. 14 also beside method 1),
-    and the overview of all four controllers (``comparison_all_controllers``)."""
+    the overview of all four controllers (``comparison_all_controllers``), their metrics as bars, and,
+    given the arm ``man`` the runs were made on, the first push of all four as a filmstrip
+    (``comparison_push_filmstrip``)."""
     slow, fast = exp.circle.period_slow_s, exp.circle.period_fast_s
     figs = {}
     ymax = circle_error_ylim_mm([results[("circle", "method1", p)] for p in (slow, fast)])  # Fig. 6's scale
@@ -845,4 +848,7 @@ def paper_figures(results: dict, exp: Experiments) -> dict:
     )
     figs["comparison_all_controllers"] = fig_overview(results, exp)
     figs["comparison_metrics"] = fig_metric_bars([experiments.report(res, exp) for res in results.values()])
+    if man is not None:
+        pushes = [results[("push", c, None)] for c in ("method1", "method2", "pid-cartesian", "pid-joint")]
+        figs["comparison_push_filmstrip"] = push_filmstrip(man, pushes, exp)
     return figs
