@@ -52,3 +52,26 @@ def test_shell_block_runs(body):
     finally:
         for name in sorted(_untracked() - before, reverse=True):  # what the commands wrote: not the user's files
             (ROOT / name).unlink(missing_ok=True)
+
+
+FIGURE_ROW = re.compile(r"^\| ([^|]+) \| `(\d\d_\w+\.ipynb)`, cell (\d+) \(`(\w+)`\) \| `([\w.]+)`[^|]*\|$", re.M)
+
+
+def test_the_figure_table_points_at_real_cells_and_files():
+    import json
+
+    from pbsm.faces import plots
+
+    rows = FIGURE_ROW.findall(README)
+    papers = {r[0] for r in rows}
+    assert {f"Fig. {n}" for n in range(2, 17)} <= papers and "Table I" in papers
+    written = {f"{name}.png" for name in plots.MODEL_FIGURES} | {"summary.md"}
+    written |= {"comparison_all_controllers.png", "comparison_metrics.png", "comparison_push_filmstrip.png"}
+    for paper, notebook, index, cell_id, result in rows:
+        cells = json.loads((ROOT / "notebooks" / notebook).read_text())["cells"]
+        assert cells[int(index)]["id"] == cell_id, (paper, notebook, index)
+        assert cells[int(index)]["cell_type"] == "code" and cells[int(index)]["outputs"], (paper, cell_id)
+        number = re.fullmatch(r"Fig\. (\d+)", paper)
+        if number:  # a paper figure: the file of reproduce named after it
+            assert result.startswith(f"fig{int(number.group(1)):02d}_"), (paper, result)
+        assert result in written or re.fullmatch(r"fig(0[5-9]|1[0-6])_\w+\.png", result), (paper, result)
