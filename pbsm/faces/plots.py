@@ -295,6 +295,16 @@ def _check_zone(gains, name: str, limit: str):
     return gains
 
 
+def _finish_schematic(fig, ax, title: str) -> None:
+    """A schematic of the arm in the plane: equal axes in m, the legend beside it."""
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m, up)")
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.tight_layout()
+
+
 def fig02_proxy_cartesian(man: Manipulator, exp: Experiments, ctl: Controllers | None = None):
     """Fig. 2: the idea of PBSMC on this arm, Cartesian (method 1): the proxy, a point at the tip's side,
     pulled towards the desired point by the sliding mode ``F_a = F sgn(s)`` (eqs. 1-2) and coupled to the
@@ -339,12 +349,7 @@ def fig02_proxy_cartesian(man: Manipulator, exp: Experiments, ctl: Controllers |
         ax.annotate("", xy=(0.05, 0.72), xytext=(0.05, 0.9), xycoords="axes fraction",
                     arrowprops={"arrowstyle": "-|>", "color": "0.4"})  # fmt: skip
         ax.annotate("g", (0.06, 0.8), xycoords="axes fraction", color="0.4")
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m, up)")
-        ax.set_title("Fig. 2: the proxy and its virtual coupling (method 1, Cartesian)")
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-        fig.tight_layout()
+        _finish_schematic(fig, ax, "Fig. 2: the proxy and its virtual coupling (method 1, Cartesian)")
     return fig
 
 
@@ -394,12 +399,7 @@ def fig11_proxy_joint(man: Manipulator, exp: Experiments, ctl: Controllers | Non
             f"errors ({math.degrees(q_d[0] - q[0]):.0f}°, {math.degrees(q_d[1] - q[1]):.0f}°)",
             (0.02, 0.02), xycoords="axes fraction",
         )  # fmt: skip
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m, up)")
-        ax.set_title("Fig. 11: a proxy link per joint (method 2, on $\\Delta p$)")
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-        fig.tight_layout()
+        _finish_schematic(fig, ax, "Fig. 11: a proxy link per joint (method 2, on $\\Delta p$)")
     return fig
 
 
