@@ -1,6 +1,6 @@
 """Shared fixtures: the default parameter sets and a seeded random generator; helpers for the command
-line and for a plug-in installed as a package would install it.  (The notebooks' backend is set in
-``notebooks/conftest.py``.)
+line and for a plug-in installed as a package would install it.  (Each notebook with figures
+selects the inline backend in its first cell, whatever MPLBACKEND says.)
 """
 
 import os
