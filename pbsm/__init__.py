@@ -65,7 +65,13 @@ _WHERE = {
 the ``pbsm`` command answers Ctrl-C and bad arguments before CasADi is loaded)."""
 
 
+_SUBPACKAGES = ("params", "compile", "layout", "parametric", "atomic", "physics", "control", "scenarios", "faces")
+"""The modules and subpackages of ``pbsm``, imported on first use as attributes (``pbsm.params``)."""
+
+
 def __getattr__(name: str):
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f"pbsm.{name}")
     if name not in _WHERE:
         raise AttributeError(f"module 'pbsm' has no attribute {name!r}")
     value = getattr(importlib.import_module(_WHERE[name]), name)
@@ -74,7 +80,7 @@ def __getattr__(name: str):
 
 
 def __dir__():
-    return sorted({*globals(), *_WHERE})
+    return sorted({*globals(), *_WHERE, *_SUBPACKAGES})
 
 
 __version__ = "0.2.0"

@@ -22,3 +22,9 @@ def test_importing_loads_neither_casadi_nor_numpy(module):
     code = f"import sys, {module}; print('casadi' in sys.modules, 'numpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_the_subpackages_are_attributes_of_the_package():
+    code = "import pbsm; print(pbsm.params.load_manipulator().sampling.period_s, pbsm.scenarios.__name__)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["0.001", "pbsm.scenarios"]

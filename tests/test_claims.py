@@ -234,3 +234,28 @@ def test_cli_claims_table(monkeypatch, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "C10" in text and "holds" in text
     assert json.loads(out.read_text())["claims"][9]["id"] == "C10"
+
+
+def test_the_nominal_evidence_runs_every_job_with_the_overrides(monkeypatch, man, ctl, exp):
+    runs, sweeps = [], []
+
+    def sweep_(c, n, seed, **kw):
+        sweeps.append((kw["man"].arm.link2.mass_kg, kw["ctl"].method2.kp, kw["model_man"]))
+        return {}
+
+    monkeypatch.setattr(claims.experiments, "run", lambda e, c, **kw: runs.append(kw["overrides"]))
+    monkeypatch.setattr(claims.experiments, "report", lambda res, exp: {})
+    monkeypatch.setattr(claims.sweep, "model_error_sweep", sweep_)
+    overrides = {"method2.kp": 3.0, "plant.arm.link2.mass_kg": 0.6}
+    claims.nominal_evidence(man, ctl, exp, overrides=overrides)
+    assert len(runs) > 16 and all(o == overrides for o in runs)  # the paper's runs and the PIDs' gain scales
+    assert len(sweeps) == 2  # both PBSMC methods: the plant heavier, the model not, Kp overridden
+    for plant_mass, kp, model in sweeps:
+        assert plant_mass == 0.6 and kp == 3.0 and model.arm.link2.mass_kg == man.arm.link2.mass_kg
+
+
+def test_cli_claims_refuses_a_split_plant_with_drawn_arms():
+    from conftest import assert_one_line_error, run_pbsm
+
+    proc = run_pbsm("claims", "--plants", "2", "--set", "plant.arm.link2.mass_kg=0.6")
+    assert_one_line_error(proc, "which the drawn arms do not run")

@@ -33,11 +33,21 @@ def test_two_workers_give_the_local_ensemble_arm_by_arm(client):
     man, ctl, exp = params.load_manipulator(), params.load_controllers(), params.load_experiments()
     keys = ensembles.plant_parameters(man)
     theta, arms = ensembles.draw_arms(man, 3, seed=2, keys=keys)
-    budget = ensembles.Budget(gain_scales=2, sweep_runs=2, width=4, threads=1)
-    local = ensembles.ensemble_evidence(man, ctl, exp, theta, arms, budget, keys)
+    # as `pbsm claims` runs them: on 2 threads here, a block per worker process on one thread there
+    local = ensembles.ensemble_evidence(
+        man, ctl, exp, theta, arms, ensembles.Budget(gain_scales=2, sweep_runs=2, width=4, threads=2), keys
+    )
     blocks = []
     spread = ensembles.ensemble_evidence(
-        man, ctl, exp, theta, arms, budget, keys, progress=lambda done: blocks.extend(done) or blocks, client=client
+        man,
+        ctl,
+        exp,
+        theta,
+        arms,
+        ensembles.Budget(gain_scales=2, sweep_runs=2, width=4, threads=1),
+        keys,
+        progress=lambda done: blocks.extend(done) or blocks,
+        client=client,
     )
     assert spread == local  # every arm's records and sweeps, exactly
     assert len(blocks) > len(local)  # a task per block of runs, more than one per arm

@@ -96,3 +96,23 @@ def test_simulate_checks_sizes(man, ctl, exp):
     ref = trajectories.step(man.arm, exp.step, man.sampling.period_s)
     with pytest.raises(ValueError, match="takes 6 parameters"):
         simulate.simulate(man, ctl, CONTROLLERS["method2"], ref, [1.0], np.zeros(9))
+
+
+def test_a_bad_reference_is_one_line_naming_the_part(man, ctl, exp):
+    import dataclasses
+
+    from pbsm.control import controllers
+
+    spec = controllers.CONTROLLERS["method2"]
+    gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
+    mu = ctl.model_error.vector(1.0)
+    ref = experiments.reference("circle", man, exp).head(50)
+    bad_hand = dataclasses.replace(ref, hand=ref.hand[:, :3])
+    with pytest.raises(ValueError, match=r"reference hand has shape \(50, 3\); it must be \(50, 4\)"):
+        simulate.simulate(man, ctl, spec, bad_hand, gains, mu)
+    nan = ref.q_d.copy()
+    nan[7, 1] = np.nan
+    with pytest.raises(ValueError, match="reference q_d is not finite"):
+        simulate.simulate_batch(man, ctl, spec, dataclasses.replace(ref, q_d=nan), gains, np.c_[mu, mu])
+    with pytest.raises(ValueError, match="the reference has no samples"):
+        simulate.simulate(man, ctl, spec, ref.head(0), gains, mu)

@@ -37,8 +37,19 @@ def test_a_reduced_batch_is_the_runs_reduced_in_one_runs_memory(man, ctl, exp, t
     )
     for res, (q_end, worst) in zip(full, kept, strict=True):
         assert np.array_equal(res.q[-1], q_end) and worst == float(res.tip_error.max())
-    with pytest.raises(ValueError, match="shares the run's memory"):
+    with pytest.raises(ValueError, match=r"returned dict whose \['tip'\] shares the run's memory"):
         simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, :2], reduce=lambda r: {"tip": r.r})
+    with pytest.raises(ValueError, match=r"returned Result whose .t|returned Result whose .q"):
+        simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, :2], reduce=lambda r: r)
+
+    # a batch inside another's reduce (same length, same thread) gets arrays of its own
+    def nested(r):
+        inner = simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, 4:5], reduce=lambda s: s.q[-1].copy())
+        return r.q[-1].copy(), inner[0]
+
+    both = simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, :2], reduce=nested)
+    for b in range(2):
+        assert np.array_equal(both[b][0], full[b].q[-1]) and np.array_equal(both[b][1], full[4].q[-1])
     with pytest.raises(ValueError, match="reduce 3 is not allowed"):
         simulate.simulate_batch(man, ctl, spec, ref, gains, mus[:, :2], reduce=3)
 

@@ -63,7 +63,7 @@ def test_the_wheel_ships_the_data(installed):
 def test_the_installed_package_runs_from_outside_the_tree(installed, tmp_path):
     _, bin_dir = installed
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
-    env["MPLBACKEND"] = "Agg"  # the tests set the inline backend for the notebooks; the venv has no Jupyter
+    env["MPLBACKEND"] = "Agg"  # a headless backend: the wheel's venv has no Jupyter
     env["PBSM_CACHE_DIR"] = str(tmp_path / "cache")
     run = [str(bin_dir / "pbsm"), "run", "step", "--controller", "method2", "--json", "step.json"]
     proc = subprocess.run(run, capture_output=True, text=True, cwd=tmp_path, env=env)

@@ -258,7 +258,8 @@ class Lab:
                 self.proc.wait()
         for child in below + descendants(pid):
             if alive(child):
-                os.kill(child, signal.SIGKILL)
+                with contextlib.suppress(ProcessLookupError):  # it may end between the two calls
+                    os.kill(child, signal.SIGKILL)
         time.sleep(0.1)
         left = [c for c in below if alive(c)]
         if left and exc[0] is None:
@@ -344,9 +345,18 @@ class Browser:
     def unmodified(self) -> None:
         """Opening must not mark the notebook modified: an autosave (every 120 s) would rewrite the file."""
         # JupyterLab writes the kernel's language info and spec into the notebook once both have arrived
-        self.page.evaluate(
-            f"async () => {{ const k = {WIDGET}.sessionContext.session.kernel; await k.info; await k.spec; }}"
+        # bounded: evaluate has no timeout of its own, so a kernel that never answers fails the check
+        arrived = self.page.evaluate(
+            f"""async (ms) => {{
+                const k = {WIDGET}.sessionContext.session.kernel;
+                const both = Promise.all([k.info, k.spec]).then(() => true);
+                return await Promise.race([both, new Promise(r => setTimeout(() => r(false), ms))]);
+            }}""",
+            self.timeout_ms,
         )
+        if not arrived:
+            wait_s = self.timeout_ms / 1000
+            raise CheckFailed(f"the kernel of {self.name} did not report its info within {wait_s:.0f} s")
         self.page.wait_for_timeout(500)
         if self.page.evaluate(f"() => {WIDGET}.context.model.dirty"):
             # as the save request would carry it (JSON: undefined fields dropped)

@@ -217,7 +217,8 @@ def _reproduce(args) -> int:
         raise UsageError(f"{out} is not a folder")
     if out.is_dir() and any(_own_entries(out)) and not manifest.exists() and not args.force:
         raise UsageError(f"{out} holds files pbsm reproduce did not write; use --force to write there anyway")
-    man, ctl, exp = _load_params(args)
+    files = _load_params(args)
+    man, ctl, exp = files
     out.mkdir(parents=True, exist_ok=True)
     atomic.remove_orphans(out)  # the staging folder of a run that was killed
     stage = atomic.temp_dir(out, ".reproduce")  # everything is made here, then moved in complete
@@ -244,7 +245,10 @@ def _reproduce(args) -> int:
         written += ["metrics.json", "summary.md"]
         # the claims on the nominal arm, these sets
         evidence = claims.nominal_evidence(
-            sets.man, sets.ctl, exp, progress=lambda it: tqdm(it, desc="claims", unit="run"), paper_records=records
+            *files,
+            progress=lambda it: tqdm(it, desc="claims", unit="run"),
+            paper_records=records,
+            overrides=_overrides(args),
         )
         doc = claims.claims_json(claims.evaluate(*evidence))
         atomic.write_file(stage / "claims.json", _json_text(doc))
@@ -429,14 +433,26 @@ def _claims(args) -> int:
     on_dask = args.dask or args.workers is not None or args.scheduler is not None
     if args.plants is None and on_dask:
         raise UsageError("--dask, --workers and --scheduler spread the drawn arms' runs; they need --plants")
-    man, ctl, exp = _load_params(args)
+    from pbsm import params
+
+    files = _load_params(args)
+    sets = params.apply_overrides(_overrides(args), *files, origin="--set")
+    if sets.model_man is not None and args.plants is not None:
+        raise UsageError(
+            "--set with plant. or model. gives the plant and the controller's model different values, which "
+            "the drawn arms do not run (each builds the controller's model from its own arm); "
+            "set the key without a scope, or leave out --plants"
+        )
     with contextlib.ExitStack() as stack:
         client = None
         if on_dask:  # connected (or started) first: a bad or unreachable scheduler fails before any run
             from pbsm.scenarios import distributed
 
             client = stack.enter_context(distributed.cluster(args.scheduler, args.workers))
-        verdicts = claims.nominal_claims(man, ctl, exp, progress=lambda jobs: tqdm(jobs, desc="claims", unit="run"))
+        verdicts = claims.nominal_claims(
+            *files, progress=lambda jobs: tqdm(jobs, desc="claims", unit="run"), overrides=_overrides(args)
+        )
+        man, ctl, exp = sets.man, sets.ctl, sets.exp
         doc = claims.claims_json(verdicts)
         if args.plants is not None:
             from pbsm.scenarios import ensembles

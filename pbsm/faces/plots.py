@@ -198,12 +198,19 @@ def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 
     grav = np.asarray(arm.gravity(man.arm).map(qs.shape[1])(qs))
     conv = actuation.torque_to_delta_p(man, dp_params).map(qs.shape[1])
     dp = np.asarray(conv(qs, grav, dp_params.mean_pressure_bar))
+    span = float(np.max(np.abs(dp)))  # one symmetric colour scale for both joints, zero in the middle
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     c = exp.circle
     circle_q = arm.inverse_kinematics(man.arm, trajectories.circle_point(c, np.linspace(0, 2 * math.pi, 200))[0])
     for j, ax in enumerate(axes):
         im = ax.pcolormesh(
-            np.degrees(g1), np.degrees(g2), dp[j].reshape(g1.shape), cmap="RdBu_r", shading="auto", vmin=-1.2, vmax=1.2
+            np.degrees(g1),
+            np.degrees(g2),
+            dp[j].reshape(g1.shape),
+            cmap="RdBu_r",
+            shading="auto",
+            vmin=-span,
+            vmax=span,
         )
         ax.plot(np.degrees(circle_q[:, 0]), np.degrees(circle_q[:, 1]), "k--", lw=1, label="circle")
         ax.plot([exp.step.q1_low_deg, exp.step.q1_high_deg], [exp.step.q2_deg] * 2, "ko", label="step poses")
@@ -661,6 +668,7 @@ def push_filmstrip(man: Manipulator, runs, exp: Experiments, times=None):
         raise ValueError(f"frame times {bad or times!r} are not allowed; they must lie in the run, {t0:g} to {t1:g} s")
     target = np.array([p.target_x_m, p.target_y_m])
     half = p.distance_max_m + 0.03  # the farthest push and a margin
+    trail_s = 0.3  # the length of the tip's trail drawn in each frame (s)
     with style.figure_style():
         fig, axes = plt.subplots(len(runs), len(times), figsize=(1.9 * len(times), 2.1 * len(runs) + 0.9),
                                  sharex=True, sharey=True, squeeze=False)  # fmt: skip
@@ -669,7 +677,7 @@ def push_filmstrip(man: Manipulator, runs, exp: Experiments, times=None):
             elbow = np.asarray(arm.elbow_position(man.arm).map(res.t.size)(res.q.T)).T
             for ax, x in zip(row, times, strict=True):
                 k = min(int(np.searchsorted(res.t, x)), res.t.size - 1)
-                trail = slice(max(0, k - 300), k + 1)
+                trail = slice(max(0, k - int(round(trail_s / (res.t[1] - res.t[0])))), k + 1)
                 ax.plot(res.r[trail, 0], res.r[trail, 1], color=style.color(c), lw=1, alpha=0.7)
                 ax.plot([0, elbow[k, 0], res.r[k, 0]], [0, elbow[k, 1], res.r[k, 1]], "-o", color=style.color(c),
                         lw=3, ms=5)  # fmt: skip
@@ -684,7 +692,7 @@ def push_filmstrip(man: Manipulator, runs, exp: Experiments, times=None):
         axes[0, 0].set_xlim(target[0] - half, target[0] + half)
         axes[0, 0].set_ylim(target[1] - half, target[1] + half)
         fig.suptitle("The first push, around the target (+); square: the hand's grip while it holds; "
-                     "thin line: the tip's last 0.3 s")  # fmt: skip
+                     f"thin line: the tip's last {trail_s:g} s")  # fmt: skip
         fig.tight_layout()
     return fig
 

@@ -151,7 +151,9 @@ def fault_time_series(runs: dict, kinds, names, man: Manipulator, healthy: dict 
         ax.set_xlabel("t (s)")
     handles = [Line2D([], [], color=style.color(c), lw=1.5, label=style.label(c)) for c in names]
     handles.append(plt.Rectangle((0, 0), 1, 1, color=style.EXCLUDED, alpha=0.6, label="fault active / controller off"))
-    handles.append(Line2D([], [], color="0.3", lw=0.6, ls=":", label="5 mm (recovered band)"))
+    handles.append(
+        Line2D([], [], color="0.3", lw=0.6, ls=":", label=f"{1e3 * metrics.TIP_BAND_M:g} mm (recovered band)")
+    )
     if healthy:
         handles.append(Line2D([], [], color="0.3", lw=0.9, ls="--", label="same reference, no fault"))
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=style.LEGEND_FONTSIZE, frameon=False)
@@ -184,7 +186,8 @@ def peak_speed_bars(recs: dict, kinds, names, healthy_recs: dict | None = None):
         ax.plot(px, py, "k_", ms=12, mew=2, ls="none", label="same reference, no fault")
     ax.set_xticks(x, kinds)
     ax.set_yscale("log")
-    ax.set_ylim(top=10.0)  # room for the legend above the bars
+    tallest = max(recs[(k, c)]["peak_tip_speed_m_s"] for k in kinds for c in names)
+    ax.set_ylim(top=10.0 * max(tallest, 1.0))  # a decade above the tallest bar: room for the legend
     ax.set_ylabel("peak tip speed from the onset (m/s)")
     ax.legend(fontsize=style.LEGEND_FONTSIZE, ncol=3, loc="upper left")
     fig.tight_layout()

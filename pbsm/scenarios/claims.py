@@ -25,7 +25,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from pbsm.params import Controllers, Experiments, Manipulator, load_controllers, load_experiments, load_manipulator
+from pbsm.params import (
+    Controllers,
+    Experiments,
+    Manipulator,
+    apply_overrides,
+    load_controllers,
+    load_experiments,
+    load_manipulator,
+)
 from pbsm.scenarios import experiments, metrics, sweep
 
 __all__ = [
@@ -569,6 +577,7 @@ def nominal_evidence(
     progress=None,
     threads: int = 2,
     paper_records: Sequence[dict] | None = None,
+    overrides: dict | None = None,
 ) -> tuple[list[dict], list[dict]]:
     """Run what the claims need on the nominal arm: ``(records, sweeps)`` for :func:`evaluate`.
 
@@ -576,34 +585,47 @@ def nominal_evidence(
     :func:`gain_scales`, and the model-error sweep of both PBSMC methods (``[claims]`` runs and
     seed).  ``progress`` wraps the list of jobs (for example ``tqdm``).  ``paper_records``: the
     records of the paper's experiments when they have already been run on these sets (they are
-    then not run again).
+    then not run again).  ``overrides`` (:func:`pbsm.params.apply_overrides`, ``plant.``/``model.``
+    scopes included) apply to every run, as in :func:`pbsm.scenarios.experiments.run`.
     """
     man = man if man is not None else load_manipulator()
     ctl = ctl if ctl is not None else load_controllers()
     exp = exp if exp is not None else load_experiments()
+    overrides = dict(overrides or {})
+    sets = apply_overrides(overrides, man, ctl, exp)
     jobs: list[tuple[str, Callable[[], dict]]] = []
-    for e, c, p in experiments.runs_of_the_paper(exp) if paper_records is None else ():
-        jobs.append(("run", lambda e=e, c=c, p=p: experiments.run(e, c, period_s=p, man=man, ctl=ctl, exp=exp)))
-    for g in gain_scales(exp)[1:]:
+    for e, c, p in experiments.runs_of_the_paper(sets.exp) if paper_records is None else ():
+        jobs.append(
+            (
+                "run",
+                lambda e=e, c=c, p=p: experiments.run(e, c, period_s=p, man=man, ctl=ctl, exp=exp, overrides=overrides),
+            )
+        )
+    for g in gain_scales(sets.exp)[1:]:
         for c in PID:
-            for e, p in (("step", None), ("circle", exp.circle.period_slow_s)):
+            for e, p in (("step", None), ("circle", sets.exp.circle.period_slow_s)):
                 jobs.append(
                     (
                         "run",
                         lambda e=e, c=c, p=p, g=g: experiments.run(
-                            e, c, period_s=p, gain_scale=float(g), man=man, ctl=ctl, exp=exp
+                            e, c, period_s=p, gain_scale=float(g), man=man, ctl=ctl, exp=exp, overrides=overrides
                         ),
                     )
                 )
-    runs, seed = exp.claims.sweep_runs, exp.claims.sweep_seed
+    runs, seed = sets.exp.claims.sweep_runs, sets.exp.claims.sweep_seed
     for c in PBSMC:
         jobs.append(
-            ("sweep", lambda c=c: sweep.model_error_sweep(c, runs, seed, man=man, ctl=ctl, exp=exp, threads=threads))
+            (
+                "sweep",
+                lambda c=c: sweep.model_error_sweep(
+                    c, runs, seed, man=sets.man, ctl=sets.ctl, exp=sets.exp, threads=threads, model_man=sets.model_man
+                ),
+            )
         )
     records, sweeps = list(paper_records or []), []
     for kind, job in progress(jobs) if progress is not None else jobs:
         if kind == "run":
-            records.append(experiments.report(job(), exp))
+            records.append(experiments.report(job(), sets.exp))
         else:
             sweeps.append(job())
     return records, sweeps
@@ -614,10 +636,11 @@ def nominal_claims(
     ctl: Controllers | None = None,
     exp: Experiments | None = None,
     progress=None,
+    overrides: dict | None = None,
 ) -> list[Verdict]:
-    """Run :func:`nominal_evidence` and :func:`evaluate` it."""
+    """Run :func:`nominal_evidence` (with ``overrides``) and :func:`evaluate` it."""
     exp = exp if exp is not None else load_experiments()
-    records, sweeps = nominal_evidence(man, ctl, exp, progress)
+    records, sweeps = nominal_evidence(man, ctl, exp, progress, overrides=overrides)
     return evaluate(records, sweeps)
 
 

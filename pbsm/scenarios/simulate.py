@@ -13,6 +13,7 @@ its C source), so an experiment of any length costs a few calls.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import functools
 import math
 import threading
@@ -394,9 +395,20 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta) -> Result:
         events=ref.events,
         meta={"controller": controller.name, "gains": gains.tolist(), "mu": mu.tolist(), **(meta or {})},
     )
-    if np.isfinite(st.sum() + yb.sum()):
-        return res  # all finite (the sum of the contiguous blocks; an overflow only sends it to the search)
-    return check_finite(res)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if np.isfinite(st.sum() + yb.sum()):
+            return res  # all finite (the sum of the contiguous blocks; an overflow only sends it to the search)
+    check_finite(res)  # names the first non-finite command or plant quantity
+    for block, what in ((st, "closed-loop state"), (yb, "loop output")):
+        bad = ~np.isfinite(block)
+        if bad.any():
+            k, col = np.argwhere(bad)[0]
+            raise DivergenceError(
+                f"the simulation diverged: {what} entry {col + 1} is not finite at t = {res.t[k]:.6g} s "
+                f"(sample {k} of {len(res.t)}, controller {res.meta.get('controller')}); "
+                "check the parameter files (sample period, masses, gains)"
+            )
+    return res  # finite after all: the sum overflowed
 
 
 @functools.lru_cache(maxsize=8)
@@ -424,6 +436,7 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
     of the reference and the faults and lets go of the hand; it is never part of a result.  Laid
     out once, they are read by every run of a batch.
     """
+    _check_reference(ref)
     n = len(ref)
     refs = np.empty((n_pad, 8))
     # each (n, 2) part written as one complex column: a strided copy of 16-byte items is about four
@@ -449,8 +462,28 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
     return refs, hands, fault_in, faults, x0
 
 
+def _check_reference(ref: trajectories.Reference) -> None:
+    """A one-line ValueError naming the part of ``ref`` that has the wrong shape or is not finite."""
+    n = len(ref)
+    if n < 1:
+        raise ValueError("the reference has no samples; it needs at least one")
+    widths = {"q_d": 2, "dq_d": 2, "r_d": 2, "dr_d": 2, "hand": 4, "fault": N_FAULT}
+    for name, width in widths.items():
+        part = getattr(ref, name)
+        if part is None and name == "fault":
+            continue
+        shape = np.shape(part)
+        if shape != (n, width):
+            raise ValueError(f"reference {name} has shape {shape}; it must be ({n}, {width}), a row per sample of t")
+        if not np.all(np.isfinite(part)):
+            raise ValueError(f"reference {name} is not finite everywhere; it must be")
+
+
 def _flat(a: np.ndarray) -> memoryview:
-    """A C-contiguous block as the flat buffer CasADi reads or writes (no copy)."""
+    """A C-contiguous block as the flat buffer CasADi reads or writes (no copy: a strided view would be
+    copied by the reshape and CasADi would write into the copy)."""
+    if not a.flags.c_contiguous:
+        raise ValueError("a buffer handed to the compiled loop must be C-contiguous")
     return memoryview(a.reshape(-1))
 
 
@@ -611,16 +644,18 @@ def simulate_batch(
 
     def one(b: int):
         mu = np.ascontiguousarray(mus[:, b])
-        out = (states_all[b], y_all[b]) if reduce is None else _run_arrays(shape_x, shape_y)
-        states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
-        res = _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
         if reduce is None:
-            return res
-        kept = reduce(res)
-        if _shares(kept, out):
+            states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
+            return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
+        out = _run_arrays(shape_x, shape_y)
+        with _in_use(out):
+            states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
+            kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta))
+            where = _sharing(kept, out)
+        if where is not None:
             raise ValueError(
-                "reduce returned an array that shares the run's memory, which the next run overwrites; "
-                "return a copy (e.g. res.r.copy()) or numbers"
+                f"reduce returned {type(kept).__name__} whose {where.removeprefix('the returned value') or 'value'} "
+                "shares the run's memory, which the next run overwrites; return copies (e.g. res.r.copy()) or numbers"
             )
         return kept
 
@@ -632,24 +667,54 @@ def simulate_batch(
 
 
 def _run_arrays(shape_x: tuple, shape_y: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """This thread's state and output arrays of one run of these shapes, reused by its next runs."""
+    """This thread's state and output arrays of one run of these shapes, reused by its next runs (a
+    batch started inside another's ``reduce`` on the same thread gets its own)."""
     runs = _LOCAL.__dict__.setdefault("run_arrays", {})
     key = (shape_x, shape_y)
-    if key not in runs:
+    if key not in runs or runs[key][2]:
+        if key in runs:  # in use by an outer batch of this thread: fresh arrays, not kept
+            return np.empty(shape_x), np.empty(shape_y)
         runs.clear()  # one pair per thread: a new length replaces the last
-        runs[key] = (np.empty(shape_x), np.empty(shape_y))
-    return runs[key]
+        runs[key] = [np.empty(shape_x), np.empty(shape_y), False]
+    return runs[key][0], runs[key][1]
 
 
-def _shares(kept, arrays) -> bool:
-    """Whether ``kept`` (an array, or a tuple, list or dict of them) shares memory with ``arrays``."""
-    if isinstance(kept, np.ndarray):
-        return any(np.shares_memory(kept, a) for a in arrays)
-    if isinstance(kept, (tuple, list)):
-        return any(_shares(k, arrays) for k in kept)
+@contextlib.contextmanager
+def _in_use(arrays):
+    """Mark this thread's reused arrays busy while a run and its ``reduce`` hold them."""
+    entry = next((e for e in _LOCAL.__dict__.get("run_arrays", {}).values() if e[0] is arrays[0]), None)
+    if entry is not None:
+        entry[2] = True
+    try:
+        yield
+    finally:
+        if entry is not None:
+            entry[2] = False
+
+
+def _sharing(kept, arrays, path: str = "the returned value", depth: int = 0) -> str | None:
+    """Where ``kept`` holds memory of ``arrays`` (a path such as ``the returned value[1].q``), or None.
+
+    Arrays, memoryviews, tuples, lists, sets, dicts, dataclasses (a :class:`Result`) and objects'
+    attributes are searched."""
+    if depth > 8:
+        return None
+    if isinstance(kept, np.ndarray | memoryview):
+        view = np.asarray(kept)
+        return path if any(np.may_share_memory(view, a) for a in arrays) else None
+    if isinstance(kept, str | bytes | int | float | complex | bool) or kept is None:
+        return None
     if isinstance(kept, dict):
-        return any(_shares(k, arrays) for k in kept.values())
-    return False
+        items = ((f"{path}[{k!r}]", v) for k, v in kept.items())
+    elif isinstance(kept, tuple | list):
+        items = ((f"{path}[{i}]", v) for i, v in enumerate(kept))
+    elif isinstance(kept, set | frozenset):
+        items = ((path, v) for v in kept)
+    elif hasattr(kept, "__dict__"):
+        items = ((f"{path}.{k}", v) for k, v in vars(kept).items())
+    else:
+        return None
+    return next((where for p, v in items if (where := _sharing(v, arrays, p, depth + 1)) is not None), None)
 
 
 def replay_tip(man: Manipulator, res: Result, substeps: int) -> np.ndarray:

@@ -41,7 +41,7 @@ __all__ = [
 
 SWEEP_EXPERIMENTS = ("circle (10 s)", "circle (5 s)", "step")
 BATCH_RUNS = 32
-"""Runs per task (a Dask task, or a progress step): each thread keeps one run's arrays, 5.6 MB for a 20 s experiment."""
+"""Runs per task (a Dask task, or a progress step): each thread keeps one run's arrays, 6.4 MB for a 20 s experiment."""
 MODEL_ERROR_NAMES = tuple(
     f.name.removesuffix("_deg") + ("_rad" if f.name.endswith("_deg") else "") for f in dataclasses.fields(ModelError)
 )

@@ -1,7 +1,7 @@
 /* The generated closed-loop step (closed_loop_step_method2) iterated by a pure C loop, no Python.
  *
  *   c_loop INPUT OUTPUT [record]
- *     INPUT: doubles N, xc[NX], gains[6], mu[19], then per step ref[8], hand[4], fault[13]
+ *     INPUT: doubles N, xc[NX], gains[NG], mu[NMU], then per step ref[8], hand[4], fault[13]
  *     OUTPUT: doubles xc after N steps, the wall time in seconds, and with "record" the closed-loop
  *     state after every step (N x NX) and every step's outputs y (N x NY)
  *
@@ -17,7 +17,9 @@
 
 #include "bench_loop.h"
 
-#define NMU 19
+#if !defined(NX) || !defined(NY) || !defined(NG) || !defined(NMU)
+#error "build with -DNX=.. -DNY=.. -DNG=.. -DNMU=.. (the sizes of the state, outputs, gains and model error)"
+#endif
 #define NSTEP 25 /* ref 8, hand 4, fault 13 */
 
 int main(int argc, char **argv) {
@@ -25,7 +27,7 @@ int main(int argc, char **argv) {
   static casadi_real *res[closed_loop_step_method2_SZ_RES];
   static casadi_int iw[closed_loop_step_method2_SZ_IW + 1];
   static casadi_real w[closed_loop_step_method2_SZ_W + 1];
-  double head[1 + NX + 6 + NMU], x[NX], x_next[NX], y[NY];
+  double head[1 + NX + NG + NMU], x[NX], x_next[NX], y[NY];
   double *steps, *states = NULL, *ys = NULL;
   long n, k;
   int record;
@@ -37,10 +39,20 @@ int main(int argc, char **argv) {
   }
   record = argc == 4;
   in = fopen(argv[1], "rb");
-  if (!in || fread(head, sizeof head, 1, in) != 1) return 1;
+  if (!in || fread(head, sizeof head, 1, in) != 1) {
+    fprintf(stderr, "c_loop: %s: cannot read the header\n", argv[1]);
+    return 1;
+  }
   n = (long)head[0];
+  if (n < 1) {
+    fprintf(stderr, "c_loop: %ld steps: at least one is needed\n", n);
+    return 2;
+  }
   steps = malloc(sizeof(double) * NSTEP * (size_t)n);
-  if (!steps || fread(steps, sizeof(double) * NSTEP, (size_t)n, in) != (size_t)n) return 1;
+  if (!steps || fread(steps, sizeof(double) * NSTEP, (size_t)n, in) != (size_t)n || fgetc(in) != EOF) {
+    fprintf(stderr, "c_loop: %s does not hold %ld steps of %d inputs\n", argv[1], n, NSTEP);
+    return 1;
+  }
   fclose(in);
   if (record) {
     states = malloc(sizeof(double) * NX * (size_t)n);
@@ -51,7 +63,7 @@ int main(int argc, char **argv) {
   }
   memcpy(x, head + 1, sizeof x);
   arg[4] = head + 1 + NX;
-  arg[5] = head + 1 + NX + 6;
+  arg[5] = head + 1 + NX + NG;
   res[0] = x_next;
   res[1] = y;
   clock_gettime(CLOCK_MONOTONIC, &t0);

@@ -131,6 +131,8 @@ def c_loop_build(case: Case, workdir: Path) -> Path:
         "-D_POSIX_C_SOURCE=199309L",
         f"-DNX={step.size1_out(0)}",
         f"-DNY={step.size1_out(1)}",
+        f"-DNG={step.size1_in(4)}",
+        f"-DNMU={step.size1_in(5)}",
         f"-I{workdir}",
         str(HERE / "c_loop.c"),
         str(workdir / "bench_loop.c"),
@@ -168,7 +170,7 @@ def c_loop(case: Case, n: int, workdir: Path, record: bool = False):
 
 
 def batch_model_errors(case: Case, runs: int, rng: np.random.Generator) -> np.ndarray:
-    """``(11, runs)`` model errors of the batch: the documented mismatch scaled by ``U(0, 2)``."""
+    """``(N_MODEL_ERROR, runs)`` model errors of the batch: the documented mismatch scaled by ``U(0, 2)``."""
     scales = rng.uniform(0.0, 2.0, runs)
     return np.column_stack([np.array(case.ctl.model_error.vector(s)) for s in scales])
 
