@@ -96,6 +96,8 @@ def test_bad_input_is_refused():
         point_mass.simulate(law, 1.0, 1.0, target_m=math.nan)
     with pytest.raises(ValueError, match="law"):
         point_mass.simulate(PBSMC(KP, KI, KD, LAM, F, T), 1.0, 1.0)
+    with pytest.raises(ValueError, match="hand = 3.0 is not allowed; it must be a Hand or None"):
+        point_mass.simulate(law, 1.0, 1.0, hand=3.0)
     with pytest.raises(ValueError, match="dim = 1"):
         point_mass.SampledLaw(PBSMC(KP, KI, KD, LAM, F, T, dim=2))
     with pytest.raises(ValueError, match="proxy_mass_kg"):

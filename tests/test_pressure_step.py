@@ -58,6 +58,8 @@ def test_bad_input_is_refused(man):
         pressure_step.fixed_volume_step(man, 0, [0.1], 0.5, 2.5, 0.1)
     with pytest.raises(ValueError, match="p_hold"):
         pressure_step.free_arm_step(man, 0, q, [0.5, 0.5, 1.5], 2.5, 0.1, 0.0)
+    with pytest.raises(ValueError, match=r"q0 = \[0.1\] is not allowed; it must be 2 finite joint angles"):
+        pressure_step.free_arm_step(man, 0, [0.1], [0.5, 0.5, 1.5, 1.5], 2.5, 0.1, 0.0)
     with pytest.raises(ValueError, match="hold_s"):
         pressure_step.free_arm_step(man, 0, q, [0.5, 0.5, 1.5, 1.5], 2.5, 0.1, -1.0)
     run = pressure_step.fixed_volume_step(man, 0, q, 0.5, 2.5, 0.1)

@@ -189,6 +189,8 @@ def simulate(law, duration_s: float, mass_kg: float, target_m: float = 0.0, hand
     duration_s, mass_kg = _positive("duration_s", duration_s), _positive("mass_kg", mass_kg)
     if not math.isfinite(target_m):
         raise ValueError(f"target_m = {target_m!r} is not allowed; it must be finite")
+    if hand is not None and not isinstance(hand, Hand):
+        raise ValueError(f"hand = {hand!r} is not allowed; it must be a Hand or None")
     h = law.step_s
     n = int(round(duration_s / h))
     if n < 1:

@@ -119,6 +119,9 @@ def free_arm_step(
     if p_hold.shape != (4,) or not np.all(np.isfinite(p_hold)):
         raise ValueError(f"p_hold = {p_hold.tolist()} is not allowed; it must be 4 finite pressures (bar)")
     _check(muscle, float(p_hold[muscle]), p_to, duration_s)
+    q0 = np.asarray(q0, dtype=float).reshape(-1)
+    if q0.shape != (2,) or not np.all(np.isfinite(q0)):
+        raise ValueError(f"q0 = {q0.tolist()} is not allowed; it must be 2 finite joint angles (rad)")
     if not (math.isfinite(hold_s) and hold_s >= 0):
         raise ValueError(f"hold_s = {hold_s!r} is not allowed; it must be a finite number >= 0")
     step = plant.plant_step(man)
