@@ -47,6 +47,17 @@ def assert_one_line_error(proc, needle):
     assert "Traceback" not in proc.stderr
 
 
+def integrating_pi(io):
+    """A user's controller: a joint PI on Delta-p with gravity compensation whose integral is its state
+    (so that a declared state must be carried between samples)."""
+    from pbsm.control.controllers import ControllerOutput
+
+    e = io.q_d - io.q
+    integral = io.state + io.period_s * e
+    dp = io.model.gravity_delta_p(io.q) + io.param("kp") * e + io.param("ki") * integral
+    return ControllerOutput(dp=dp, state_next=integral, law=e)
+
+
 def install_plugin(folder, module: str, name: str) -> dict:
     """A proportional controller ``name`` on Delta-p as the installed package ``module`` in ``folder``:
     its module, and the dist-info that names it in the entry-point group ``pbsm.control.controllers``.

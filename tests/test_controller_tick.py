@@ -7,29 +7,23 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import assert_one_line_error, install_plugin, run_pbsm
+from conftest import assert_one_line_error, install_plugin, integrating_pi, run_pbsm
 
 from pbsm import compile
 from pbsm.control import controller_tick, controllers
-from pbsm.control.controllers import N_MODEL_ERROR, Controller, ControllerOutput
+from pbsm.control.controllers import N_MODEL_ERROR, Controller
 from pbsm.faces import codegen
 from pbsm.scenarios import simulate
 
 COMMITTED = codegen.DEFAULT_OUT
 
 
-def _pi(io):
-    """A joint PI on Delta-p whose integral is its state, with gravity compensation."""
-    e = io.q_d - io.q
-    integral = io.state + io.period_s * e
-    dp = io.model.gravity_delta_p(io.q) + io.param("kp") * e + io.param("ki") * integral
-    return ControllerOutput(dp=dp, state_next=integral, law=e)
-
-
 @pytest.fixture
 def user_pi():
     ctrl = controllers.register(
-        Controller("tick-pi", _pi, state_size=2, param_names=("kp", "ki"), defaults=(2.5, 1.0), description="PI")
+        Controller(
+            "tick-pi", integrating_pi, state_size=2, param_names=("kp", "ki"), defaults=(2.5, 1.0), description="PI"
+        )
     )
     yield ctrl
     controllers.unregister("tick-pi")

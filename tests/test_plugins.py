@@ -6,7 +6,7 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import install_plugin
+from conftest import install_plugin, integrating_pi
 
 from pbsm.control import controllers
 from pbsm.control.controllers import Controller, ControllerOutput
@@ -18,14 +18,6 @@ def _pd(io):
     kp, kd = io.param("kp"), io.param("kd")
     dp = io.model.gravity_delta_p(io.q) + kp * (io.q_d - io.q) + kd * (io.dq_d - io.dq)
     return ControllerOutput(dp=dp, state_next=io.state)
-
-
-def _integrating(io):
-    """A PI whose integral is its state: checks that a declared state is carried between samples."""
-    e = io.q_d - io.q
-    integral = io.state + io.period_s * e
-    dp = io.model.gravity_delta_p(io.q) + io.param("kp") * e + io.param("ki") * integral
-    return ControllerOutput(dp=dp, state_next=integral, law=e)
 
 
 @pytest.fixture
@@ -69,7 +61,7 @@ def test_sweep_runs_the_users_controller(user_pd):
 
 
 def test_a_declared_state_is_carried_and_params_are_inputs():
-    ctrl = Controller("test-pi", _integrating, state_size=2, param_names=("kp", "ki"), defaults=(2.0, 2.0))
+    ctrl = Controller("test-pi", integrating_pi, state_size=2, param_names=("kp", "ki"), defaults=(2.0, 2.0))
     a = experiments.run("step", ctrl)
     b = experiments.run("step", ctrl, gains={"ki": 0.0})
     assert not np.allclose(a.q, b.q, atol=1e-4)  # the integral acted: the state was carried

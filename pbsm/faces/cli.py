@@ -269,6 +269,19 @@ def _own_entries(folder: Path):
     return (p for p in folder.iterdir() if atomic.TEMP_MARK not in p.name)
 
 
+def _on_dask(args) -> bool:
+    return args.dask or args.workers is not None or args.scheduler is not None
+
+
+def _client(args, stack):
+    """The Dask client that ``--dask``, ``--workers`` or ``--scheduler`` ask for (closed with ``stack``), or None."""
+    if not _on_dask(args):
+        return None
+    from pbsm.scenarios import distributed
+
+    return stack.enter_context(distributed.cluster(args.scheduler, args.workers))
+
+
 def _sweep(args) -> int:
     import contextlib
 
@@ -282,14 +295,10 @@ def _sweep(args) -> int:
 
     sets = params.apply_overrides(_overrides(args), *_load_params(args), origin="--set")
     total = args.runs * len(sweep.SWEEP_EXPERIMENTS)
-    on_dask = args.dask or args.workers is not None or args.scheduler is not None
+    on_dask = _on_dask(args)
     threads = args.threads if args.threads is not None else (1 if on_dask else 2)
     with contextlib.ExitStack() as stack:
-        client = None
-        if on_dask:
-            from pbsm.scenarios import distributed
-
-            client = stack.enter_context(distributed.cluster(args.scheduler, args.workers))
+        client = _client(args, stack)
         bar = stack.enter_context(tqdm(total=total, desc="sweep", unit="run"))
         rec = sweep.model_error_sweep(
             args.controller,
@@ -430,7 +439,7 @@ def _claims(args) -> int:
         folder = args.json.parent
         if not folder.is_dir() or not os.access(folder, os.W_OK):
             raise UsageError(f"--json {args.json}: cannot be written (no writable folder {folder})")
-    on_dask = args.dask or args.workers is not None or args.scheduler is not None
+    on_dask = _on_dask(args)
     if args.plants is None and on_dask:
         raise UsageError("--dask, --workers and --scheduler spread the drawn arms' runs; they need --plants")
     from pbsm import params
@@ -444,11 +453,7 @@ def _claims(args) -> int:
             "set the key without a scope, or leave out --plants"
         )
     with contextlib.ExitStack() as stack:
-        client = None
-        if on_dask:  # connected (or started) first: a bad or unreachable scheduler fails before any run
-            from pbsm.scenarios import distributed
-
-            client = stack.enter_context(distributed.cluster(args.scheduler, args.workers))
+        client = _client(args, stack)  # connected (or started) first: a bad scheduler fails before any run
         verdicts = claims.nominal_claims(
             *files, progress=lambda jobs: tqdm(jobs, desc="claims", unit="run"), overrides=_overrides(args)
         )

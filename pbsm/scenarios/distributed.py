@@ -23,7 +23,15 @@ import numpy as np
 
 from pbsm.scenarios import sweep
 
-__all__ = ["CONNECT_TIMEOUT_S", "SweepInputs", "ExperimentInputs", "check_address", "cluster", "map_batches"]
+__all__ = [
+    "CONNECT_TIMEOUT_S",
+    "SweepInputs",
+    "ExperimentInputs",
+    "Completed",
+    "check_address",
+    "cluster",
+    "map_batches",
+]
 
 CONNECT_TIMEOUT_S = 3.0
 """How long :func:`cluster` waits for a scheduler before it gives up (s)."""
@@ -53,12 +61,28 @@ class ExperimentInputs:
     after: np.ndarray
 
 
-def _run_batch(common: SweepInputs, experiment: ExperimentInputs, mus: np.ndarray, keep: int) -> dict:
-    """One task: the metrics of the first ``keep`` runs of the batch ``mus`` (runs on a worker)."""
+def _run_batch(common: SweepInputs, experiment: ExperimentInputs, mus: np.ndarray) -> dict:
+    """One task: the metrics of the runs of the batch ``mus`` (runs on a worker)."""
     c, e = common, experiment
-    return sweep._batch_metrics(
-        c.man, c.ctl, c.spec, e.ref, c.gains, mus, c.threads, e.period, e.after, keep, c.model_man
-    )
+    return sweep._batch_metrics(c.man, c.ctl, c.spec, e.ref, c.gains, mus, c.threads, e.period, e.after, c.model_man)
+
+
+class Completed:
+    """``futures`` as they complete, each task's error raised at once; with a length, so that a
+    progress bar (``tqdm``) can wrap it."""
+
+    def __init__(self, futures):
+        self.futures = futures
+
+    def __len__(self):
+        return len(self.futures)
+
+    def __iter__(self):
+        import distributed
+
+        for done in distributed.as_completed(self.futures):
+            done.result()
+            yield done
 
 
 def check_address(address: str) -> str:
@@ -138,22 +162,19 @@ def map_batches(
     client,
     common: SweepInputs,
     experiments: Sequence[ExperimentInputs],
-    jobs: Sequence[tuple[int, np.ndarray, int]],
+    jobs: Sequence[tuple[int, np.ndarray]],
     progress: Callable[[int], None] | None = None,
 ) -> list[dict]:
-    """The metrics of each job ``(experiment index, mus, keep)``, in the order given, as tasks on ``client``.
+    """The metrics of each job ``(experiment index, mus)``, in the order given, as tasks on ``client``.
 
     ``common`` and ``experiments`` go to every worker once; each job is one task of a whole batch.
-    ``progress``, if given, is called with ``keep`` as each task finishes.
+    ``progress``, if given, is called with the batch's number of runs as each task finishes.
     """
-    import distributed
-
     shared = client.scatter(common, broadcast=True)
     per_experiment = [client.scatter(e, broadcast=True) for e in experiments]
-    futures = [client.submit(_run_batch, shared, per_experiment[i], mus, keep, pure=False) for i, mus, keep in jobs]
-    keep_of = {f.key: keep for f, (_, _, keep) in zip(futures, jobs, strict=True)}
-    for done in distributed.as_completed(futures):
-        done.result()  # raises a task's error here, at once
+    futures = [client.submit(_run_batch, shared, per_experiment[i], mus, pure=False) for i, mus in jobs]
+    runs_of = {f.key: mus.shape[1] for f, (_, mus) in zip(futures, jobs, strict=True)}
+    for done in Completed(futures):
         if progress is not None:
-            progress(keep_of[done.key])
+            progress(runs_of[done.key])
     return client.gather(futures)

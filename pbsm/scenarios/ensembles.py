@@ -307,23 +307,6 @@ def _block_task(shared: _Shared, ref, controller: str, block: list, width: int) 
     return _run_block(run, shared.ctl, ctrl, ref, refs, hands, block, width, functools.partial(_reduce, shared.exp))
 
 
-class _Completed:
-    """The futures of a client as they complete, with a length (for a progress bar)."""
-
-    def __init__(self, futures):
-        self.futures = futures
-
-    def __len__(self):
-        return len(self.futures)
-
-    def __iter__(self):
-        import distributed
-
-        for done in distributed.as_completed(self.futures):
-            done.result()  # a task's error is raised here, at once
-            yield done
-
-
 def _meta(experiment: str, period_s, gain_scale: float = 1.0, model_error: float = 1.0) -> dict:
     return {
         "experiment": experiment,
@@ -419,7 +402,9 @@ def _on_client(client, man, ctl, exp, keys, budget: Budget, tasks, progress) -> 
             block = list(jobs[start : start + width])
             futures.append(client.submit(_block_task, shared, ref, ctrl.name, block, width, pure=False))
             where.append((ctrl.name, e, p))
-    done = _Completed(futures)
+    from pbsm.scenarios.distributed import Completed
+
+    done = Completed(futures)
     for _ in progress(done) if progress is not None else done:
         pass
     results: dict = {key: [] for key in dict.fromkeys(where)}

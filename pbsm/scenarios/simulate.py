@@ -403,11 +403,7 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta) -> Result:
         bad = ~np.isfinite(block)
         if bad.any():
             k, col = np.argwhere(bad)[0]
-            raise DivergenceError(
-                f"the simulation diverged: {what} entry {col + 1} is not finite at t = {res.t[k]:.6g} s "
-                f"(sample {k} of {len(res.t)}, controller {res.meta.get('controller')}); "
-                "check the parameter files (sample period, masses, gains)"
-            )
+            raise _diverged(res, int(k), f"{what} entry {col + 1}")
     return res  # finite after all: the sum overflowed
 
 
@@ -647,8 +643,7 @@ def simulate_batch(
         if reduce is None:
             states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
             return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
-        out = _run_arrays(shape_x, shape_y)
-        with _in_use(out):
+        with _run_arrays(shape_x, shape_y) as out:
             states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
             kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta))
             where = _sharing(kept, out)
@@ -666,30 +661,19 @@ def simulate_batch(
     return list(_POOLS[threads].map(one, range(mus.shape[1])))
 
 
-def _run_arrays(shape_x: tuple, shape_y: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """This thread's state and output arrays of one run of these shapes, reused by its next runs (a
-    batch started inside another's ``reduce`` on the same thread gets its own)."""
+@contextlib.contextmanager
+def _run_arrays(shape_x: tuple, shape_y: tuple):
+    """This thread's state and output arrays of one run of these shapes, held for the ``with`` and kept
+    for its next run (one pair per thread; a batch started inside another's ``reduce`` on the same
+    thread finds none free and gets its own)."""
     runs = _LOCAL.__dict__.setdefault("run_arrays", {})
     key = (shape_x, shape_y)
-    if key not in runs or runs[key][2]:
-        if key in runs:  # in use by an outer batch of this thread: fresh arrays, not kept
-            return np.empty(shape_x), np.empty(shape_y)
-        runs.clear()  # one pair per thread: a new length replaces the last
-        runs[key] = [np.empty(shape_x), np.empty(shape_y), False]
-    return runs[key][0], runs[key][1]
-
-
-@contextlib.contextmanager
-def _in_use(arrays):
-    """Mark this thread's reused arrays busy while a run and its ``reduce`` hold them."""
-    entry = next((e for e in _LOCAL.__dict__.get("run_arrays", {}).values() if e[0] is arrays[0]), None)
-    if entry is not None:
-        entry[2] = True
+    held = runs.pop(key, None) or (np.empty(shape_x), np.empty(shape_y))
     try:
-        yield
+        yield held
     finally:
-        if entry is not None:
-            entry[2] = False
+        runs.clear()
+        runs[key] = held
 
 
 def _sharing(kept, arrays, path: str = "the returned value", depth: int = 0) -> str | None:
@@ -763,8 +747,13 @@ def check_finite(res: Result) -> Result:
     if first is None:
         return res
     k, label, cols = first
-    raise DivergenceError(
-        f"the simulation diverged: {label} {', '.join(str(c + 1) for c in cols)} is not finite at t = {res.t[k]:.6g} s "
+    raise _diverged(res, k, f"{label} {', '.join(str(c + 1) for c in cols)}")
+
+
+def _diverged(res: Result, k: int, what: str) -> DivergenceError:
+    """The error of a run whose ``what`` is not finite at sample ``k``."""
+    return DivergenceError(
+        f"the simulation diverged: {what} is not finite at t = {res.t[k]:.6g} s "
         f"(sample {k} of {len(res.t)}, controller {res.meta.get('controller')}); "
         "check the parameter files (sample period, masses, gains)"
     )

@@ -87,8 +87,8 @@ def summarize(values) -> dict:
     return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "worst": float(v.max())}
 
 
-def _batch_metrics(man, ctl, spec, ref, gains, mus, threads, period, after, keep, model_man=None) -> dict:
-    """The metrics of the first ``keep`` runs of one batch, each reduced as it ends (no time series kept)."""
+def _batch_metrics(man, ctl, spec, ref, gains, mus, threads, period, after, model_man=None) -> dict:
+    """The metrics of the runs of one batch, each reduced as it ends (no time series kept)."""
 
     def reduce(r):
         if period:
@@ -97,9 +97,7 @@ def _batch_metrics(man, ctl, spec, ref, gains, mus, threads, period, after, keep
             rms = 1e3 * float(np.sqrt(np.mean(r.tip_error[after] ** 2)))
         return rms, metrics.common_metrics(r)["peak_tip_speed_m_s"]
 
-    kept = simulate_batch(
-        man, ctl, spec, ref, gains, mus[:, :keep], threads=threads, model_man=model_man, reduce=reduce
-    )
+    kept = simulate_batch(man, ctl, spec, ref, gains, mus, threads=threads, model_man=model_man, reduce=reduce)
     return {"rms": [k[0] for k in kept], "speed": [k[1] for k in kept]}
 
 
@@ -144,16 +142,14 @@ def model_error_sweep(
         after = ref.t >= exp.step.first_switch_s
         contexts.append((ref, period, after))
         for start in range(0, runs, size):
-            batch = mus[:, start : start + size]
-            done = batch.shape[1]
-            jobs.append((len(contexts) - 1, batch, done))
+            jobs.append((len(contexts) - 1, mus[:, start : start + size]))
     if client is None:
         results = []
-        for i, batch, done in jobs:
+        for i, batch in jobs:
             ref, period, after = contexts[i]
-            results.append(_batch_metrics(man, ctl, spec, ref, gains, batch, threads, period, after, done, model_man))
+            results.append(_batch_metrics(man, ctl, spec, ref, gains, batch, threads, period, after, model_man))
             if progress is not None:
-                progress(done)
+                progress(batch.shape[1])
     else:
         from pbsm.scenarios import distributed
 
@@ -163,7 +159,7 @@ def model_error_sweep(
     out: dict = {}
     per_run: dict = {"model_error": mus.T.tolist()}
     for i, name in enumerate(SWEEP_EXPERIMENTS):
-        ms = [m for (j, _, _), m in zip(jobs, results, strict=True) if j == i]
+        ms = [m for (j, _), m in zip(jobs, results, strict=True) if j == i]
         rms = [v for m in ms for v in m["rms"]]
         speed = [v for m in ms for v in m["speed"]]
         out[name] = {"rms_error_mm": summarize(rms), "peak_tip_speed_m_s": summarize(speed)}

@@ -28,8 +28,8 @@ class Case:
         self.spec = controllers.CONTROLLERS["method2"]
         self.gains = np.array(controllers.controller_gains(self.spec, ctl, man.sampling.period_s))
         self.mu = np.asarray(mu, dtype=float)
-        self.xc0_loop = simulate.initial_state(man, ctl, ref.q_d[0])  # pbsm's closed-loop state
-        self.xc0 = self.xc0_loop  # the peers' state: the same layout (plant, a(k-1), a(k-2), q_prev, dq_prev, rejected)
+        # pbsm's closed-loop state, which every peer starts from (plant, a(k-1), a(k-2), q_prev, dq_prev, rejected)
+        self.xc0 = simulate.initial_state(man, ctl, ref.q_d[0])
         self.refs = ref.stacked()
         self.numpy = NumpyModel(man, ctl, self.gains, self.mu)
 
@@ -149,14 +149,14 @@ def c_loop_run(case: Case, n: int, exe: Path, record: bool = False):
     and with ``record`` (every step's state and outputs stored, as pbsm's Result holds them) also the
     states after each step ``(n, NX)`` and the outputs ``(n, NY)``."""
     workdir = exe.parent
-    head = np.concatenate([[n], case.xc0_loop, case.gains, case.mu])
+    head = np.concatenate([[n], case.xc0, case.gains, case.mu])
     faults = simulate.nominal_faults(case.man, n).T
     steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
     inp, outp = workdir / "in.bin", workdir / "out.bin"
     np.concatenate([head, steps.ravel()]).astype(np.float64).tofile(inp)
     subprocess.run([str(exe), str(inp), str(outp), *(["record"] if record else [])], check=True)
     data = np.fromfile(outp)
-    nx = case.xc0_loop.size
+    nx = case.xc0.size
     wall, final = float(data[nx]), data[:nx]
     if not record:
         return wall, final

@@ -189,9 +189,10 @@ def make_functions(K: dict, ops: SimpleNamespace, jit=lambda f: f) -> SimpleName
     @jit
     def plausible(qm, q_prev, dq_prev, rejected):
         """The encoder's plausibility check: the angle to use and the new count of rejected readings."""
-        count = where(fabs(qm - q_prev) > max_step, rejected + 1.0, 0.0)
+        implausible = fabs(qm - q_prev) > max_step
+        count = where(implausible, rejected + 1.0, 0.0)
         persistent = count > max_rejected
-        q = where(fabs(qm - q_prev) > max_step, where(persistent, qm, q_prev + T * dq_prev), qm)
+        q = where(implausible, where(persistent, qm, q_prev + T * dq_prev), qm)
         return q, where(persistent, 0.0, count)
 
     @jit
