@@ -18,7 +18,7 @@ import stat
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -32,6 +32,7 @@ __all__ = [
     "cache_dir",
     "c_compiler",
     "generate_source",
+    "loop_source",
     "compile_functions",
     "BufferedCall",
 ]
@@ -74,6 +75,84 @@ def generate_source(functions: Sequence[ca.Function], libname: str) -> tuple[str
     with tempfile.TemporaryDirectory() as tmp:
         gen.generate(tmp + os.sep)
         return (Path(tmp, f"{libname}.c").read_text(), Path(tmp, f"{libname}.h").read_text())
+
+
+def loop_source(step: ca.Function, n: int, name: str) -> str:
+    """C source of ``name``: ``n`` calls of the generated ``step`` (in the same translation unit) in a loop.
+
+    The same function as ``step.mapaccum(n)`` with the first input accumulated from the first output:
+    the first input is the initial state, every other input and every output has a column per call,
+    and call ``k`` reads state ``k - 1`` (the first input for ``k = 0``) from the first output.  Each
+    call writes straight into the outputs; CasADi's code for ``mapaccum`` assembles them in work
+    memory and copies them out, which cost about a twentieth of a closed-loop run.  The calling
+    convention and the metadata functions are those of CasADi's generated code, so ``ca.external``
+    loads it; a missing (NULL) input reads zeros and a missing output is not written, as there.
+    """
+    n_in, n_out = step.n_in(), step.n_out()
+    for i in range(n_in):
+        if step.nnz_in(i) != step.numel_in(i) or step.size2_in(i) != 1:
+            raise ValueError(f"input {step.name_in(i)} of {step.name()} is not a dense column; a loop needs one")
+    for i in range(n_out):
+        if step.nnz_out(i) != step.numel_out(i) or step.size2_out(i) != 1:
+            raise ValueError(f"output {step.name_out(i)} of {step.name()} is not a dense column; a loop needs one")
+    nx = step.size1_in(0)
+    if step.size1_out(0) != nx:
+        raise ValueError(f"{step.name()}: its first output has {step.size1_out(0)} rows, its first input {nx}")
+    size_in = [step.size1_in(i) for i in range(n_in)]
+    size_out = [step.size1_out(i) for i in range(n_out)]
+    sp_in = ", ".join(f"{{{size}, {1 if i == 0 else n}, 1}}" for i, size in enumerate(size_in))
+    sp_out = ", ".join(f"{{{size}, {n}, 1}}" for size in size_out)
+    names_in = "".join(f'    case {i}: return "{step.name_in(i)}";\n' for i in range(n_in))
+    names_out = "".join(f'    case {i}: return "{step.name_out(i)}";\n' for i in range(n_out))
+    st, ints = step.name(), lambda v: ", ".join(map(str, v))
+    return f"""
+/* {name}: {n} calls of {st}, the state fed back from its first output (pbsm.compile.loop_source) */
+static const casadi_int {name}_sp_in[{n_in}][3] = {{{sp_in}}};
+static const casadi_int {name}_sp_out[{n_out}][3] = {{{sp_out}}};
+CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  static const casadi_int size_in[{n_in}] = {{{ints(size_in)}}}, size_out[{n_out}] = {{{ints(size_out)}}};
+  const casadi_real* a[{max(n_in, step.sz_arg())}];
+  casadi_real* r[{max(n_out, step.sz_res())}];
+  casadi_real state[2][{nx}];
+  casadi_int k, i;
+  for (k = 0; k < {n}; k++) {{
+    a[0] = k == 0 ? arg[0] : r[0];
+    for (i = 1; i < {n_in}; i++) a[i] = arg[i] ? arg[i] + k * size_in[i] : 0;
+    r[0] = res[0] ? res[0] + k * size_out[0] : state[k % 2];
+    for (i = 1; i < {n_out}; i++) r[i] = res[i] ? res[i] + k * size_out[i] : 0;
+    if ({st}(a, r, iw, w, mem)) return 1;
+  }}
+  return 0;
+}}
+CASADI_SYMBOL_EXPORT int {name}_checkout(void) {{ return {st}_checkout(); }}
+CASADI_SYMBOL_EXPORT void {name}_release(int mem) {{ {st}_release(mem); }}
+CASADI_SYMBOL_EXPORT void {name}_incref(void) {{ {st}_incref(); }}
+CASADI_SYMBOL_EXPORT void {name}_decref(void) {{ {st}_decref(); }}
+CASADI_SYMBOL_EXPORT casadi_int {name}_n_in(void) {{ return {n_in}; }}
+CASADI_SYMBOL_EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}
+CASADI_SYMBOL_EXPORT const char* {name}_name_in(casadi_int i) {{
+  switch (i) {{
+{names_in}    default: return 0;
+  }}
+}}
+CASADI_SYMBOL_EXPORT const char* {name}_name_out(casadi_int i) {{
+  switch (i) {{
+{names_out}    default: return 0;
+  }}
+}}
+CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
+  return i >= 0 && i < {n_in} ? {name}_sp_in[i] : 0;
+}}
+CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{
+  return i >= 0 && i < {n_out} ? {name}_sp_out[i] : 0;
+}}
+CASADI_SYMBOL_EXPORT int {name}_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {{
+  if ({st}_work(sz_arg, sz_res, sz_iw, sz_w)) return 1;
+  if (sz_arg) *sz_arg = {n_in};
+  if (sz_res) *sz_res = {n_out};
+  return 0;
+}}
+"""
 
 
 def _warn_once(kind: str, message: str) -> None:
@@ -177,28 +256,39 @@ def _build(cmd: list[str], source: str, libname: str, lib: Path) -> str | None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _vm(functions: Sequence[ca.Function], reason: str) -> dict[str, ca.Function]:
+def _vm(functions: Sequence[ca.Function], loops: Mapping[str, tuple[ca.Function, int]], reason: str):
     _warn_once("vm", f"{reason}: running CasADi functions in the virtual machine")
-    return {fn.name(): fn for fn in functions}
+    out = {fn.name(): fn for fn in functions}
+    out.update({name: step.mapaccum(name, n, [0], [0]) for name, (step, n) in loops.items()})
+    return out
 
 
-def compile_functions(functions: Sequence[ca.Function], libname: str) -> dict[str, ca.Function]:
+def compile_functions(
+    functions: Sequence[ca.Function], libname: str, loops: Mapping[str, tuple[ca.Function, int]] | None = None
+) -> dict[str, ca.Function]:
     """Compile ``functions`` into one cached shared library and load each with ``ca.external``.
+
+    ``loops`` maps a name to ``(step, n)``: the library also holds that loop of ``n`` calls of
+    ``step`` (:func:`loop_source`; ``step`` is compiled with it), loaded under that name (in the VM,
+    ``step.mapaccum(name, n, [0], [0])``, the same function).
 
     Returns the functions by name.  A library is loaded only if its size and SHA-256 match the
     stamp written when it was built and no one but its owner can write it; otherwise it is rebuilt.
     An unusable cache folder gives a temporary one; without a working C compiler the functions are
     returned as they are (VM).  Either case gives one :class:`CompileWarning` per process.
     """
+    loops = dict(loops or {})
     cc = c_compiler()
     if cc is None:
-        return _vm(functions, "no C compiler found")
-    source, _ = generate_source(functions, libname)
+        return _vm(functions, loops, "no C compiler found")
+    steps = list({id(step): step for step, _ in loops.values() if all(step is not fn for fn in functions)}.values())
+    source, _ = generate_source([*functions, *steps], libname)
+    source += "".join(loop_source(step, n, name) for name, (step, n) in loops.items())
     cmd = [cc, *CFLAGS]
     digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
     folder = _usable_cache()
     if folder is None:
-        return _vm(functions, "no build cache can be created")
+        return _vm(functions, loops, "no build cache can be created")
     atomic.remove_orphans(folder)
     lib = folder / f"{libname}-{digest}.so"
     if not _verified(lib):
@@ -207,7 +297,7 @@ def compile_functions(functions: Sequence[ca.Function], libname: str) -> dict[st
         except OSError as err:  # a cache that looked writable is not (read-only mount, full disk)
             temp = _fallback_cache()
             if temp is None or temp == folder:
-                return _vm(functions, f"the build cache {folder} cannot be written ({err.strerror or err})")
+                return _vm(functions, loops, f"the build cache {folder} cannot be written ({err.strerror or err})")
             _warn_once(
                 "cache",
                 f"the build cache {folder} cannot be written ({err.strerror or err}): "
@@ -219,12 +309,12 @@ def compile_functions(functions: Sequence[ca.Function], libname: str) -> dict[st
             except OSError as err2:
                 failure = f"the temporary cache {temp} cannot be written ({err2.strerror or err2})"
         if failure is not None:
-            return _vm(functions, failure)
+            return _vm(functions, loops, failure)
     try:
-        return {fn.name(): ca.external(fn.name(), str(lib)) for fn in functions}
+        return {name: ca.external(name, str(lib)) for name in [*(fn.name() for fn in functions), *loops]}
     except RuntimeError as err:
         first = next((ln for ln in str(err).splitlines() if ln.strip()), "")
-        return _vm(functions, f"{lib} cannot be loaded ({first.strip()[:200]})")
+        return _vm(functions, loops, f"{lib} cannot be loaded ({first.strip()[:200]})")
 
 
 class BufferedCall:

@@ -5,9 +5,10 @@ Every controller period ``T``: the encoder quantises the joint angles; the contr
 plausibility, differences and low-pass filters them into velocities, computes its Delta-p commands from
 the reference and its own model, and sends ``p_m +/- Delta-p`` (clipped to the valve range) to the
 regulators; the plant, with the hand's force on the tip, is integrated over ``T`` by RK4 with the set
-points held.  The step is iterated by ``mapaccum`` over chunks of :data:`CHUNK` samples, compiled once
-per controller and pair of parameter sets (keyed by the controller itself; the library by the hash of
-its C source), so an experiment of any length costs a few calls.
+points held.  The step is iterated over chunks of :data:`CHUNK` samples (compiled: a plain C loop over
+the generated step, :func:`pbsm.compile.loop_source`; in the virtual machine: ``mapaccum``, the same
+function), compiled once per controller and pair of parameter sets (keyed by the controller itself;
+the library by the hash of its C source), so an experiment of any length costs a few calls.
 """
 
 from __future__ import annotations
@@ -266,10 +267,13 @@ def chunk_runner(
     plant_params = tuple(plant_params)
     key = (man, ctl, controller, compiled, payload, model_man, plant_params)
     if key not in _COMPILED:
-        fn = closed_loop_chunk(man, ctl, controller, payload=payload, model_man=model_man, plant_params=plant_params)
-        if compiled:
+        if compiled:  # the step and a plain loop over it (compile.loop_source): the same function as the mapaccum
+            step = closed_loop_step(man, ctl, controller, payload, model_man, plant_params)
+            name = step.name().replace("closed_loop_step", "closed_loop")
             tag = ("_payload" if payload else "") + ("_parametric" if plant_params else "")
-            fn = compile.compile_functions([fn], f"pbsm_loop_{controller.ident}{tag}")[fn.name()]
+            fn = compile.compile_functions([], f"pbsm_loop_{controller.ident}{tag}", {name: (step, CHUNK)})[name]
+        else:
+            fn = closed_loop_chunk(man, ctl, controller, CHUNK, payload, model_man, plant_params)
         _COMPILED[key] = compile.BufferedCall(fn)
     return _COMPILED[key]
 

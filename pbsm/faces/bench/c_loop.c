@@ -1,13 +1,16 @@
 /* The generated closed-loop step (closed_loop_step_method2) iterated by a pure C loop, no Python.
  *
- *   c_loop INPUT OUTPUT [record]
+ *   c_loop INPUT OUTPUT [record] [REPEAT]
  *     INPUT: doubles N, xc[NX], gains[NG], mu[NMU], then per step ref[8], hand[4], fault[13]
- *     OUTPUT: doubles xc after N steps, the wall time in seconds, and with "record" the closed-loop
- *     state after every step (N x NX) and every step's outputs y (N x NY)
+ *     OUTPUT: doubles xc after N steps, REPEAT, the wall time in seconds of each of the REPEAT runs,
+ *     and with "record" the closed-loop state after every step (N x NX) and every step's outputs y
+ *     (N x NY)
  *
  * With "record" every step writes its state and outputs into arrays of the whole run (allocated and
  * touched before the clock starts), as pbsm's Result holds them; without it the state is copied
- * back and the outputs are overwritten each step (the kernel alone).  NX and NY (the sizes of the
+ * back and the outputs are overwritten each step (the kernel alone).  The run is repeated REPEAT
+ * times (default 1) back to back in this process, each from the same initial state, so that the
+ * later runs find their code and data in cache as a loop of runs does.  NX and NY (the sizes of the
  * closed-loop state and of the outputs) come from the build (-D).
  */
 #include <stdio.h>
@@ -28,16 +31,22 @@ int main(int argc, char **argv) {
   static casadi_int iw[closed_loop_step_method2_SZ_IW + 1];
   static casadi_real w[closed_loop_step_method2_SZ_W + 1];
   double head[1 + NX + NG + NMU], x[NX], x_next[NX], y[NY];
-  double *steps, *states = NULL, *ys = NULL;
-  long n, k;
-  int record;
+  double *steps, *states = NULL, *ys = NULL, *walls;
+  long n, k, repeat = 1, r;
+  int record, a = 3;
+  char *end;
   struct timespec t0, t1;
   FILE *in, *out;
-  if (argc < 3 || argc > 4 || (argc == 4 && strcmp(argv[3], "record") != 0)) {
-    fprintf(stderr, "usage: c_loop INPUT OUTPUT [record]\n");
+  record = argc > a && strcmp(argv[a], "record") == 0;
+  a += record;
+  if (argc > a) {
+    repeat = strtol(argv[a], &end, 10);
+    a += *end == '\0' && repeat >= 1;
+  }
+  if (argc < 3 || argc != a) {
+    fprintf(stderr, "usage: c_loop INPUT OUTPUT [record] [REPEAT], REPEAT a whole number >= 1\n");
     return 2;
   }
-  record = argc == 4;
   in = fopen(argv[1], "rb");
   if (!in || fread(head, sizeof head, 1, in) != 1) {
     fprintf(stderr, "c_loop: %s: cannot read the header\n", argv[1]);
@@ -61,39 +70,45 @@ int main(int argc, char **argv) {
     memset(states, 0, sizeof(double) * NX * (size_t)n);
     memset(ys, 0, sizeof(double) * NY * (size_t)n);
   }
-  memcpy(x, head + 1, sizeof x);
+  walls = malloc(sizeof(double) * (size_t)repeat);
+  if (!walls) return 1;
   arg[4] = head + 1 + NX;
   arg[5] = head + 1 + NX + NG;
-  res[0] = x_next;
-  res[1] = y;
-  clock_gettime(CLOCK_MONOTONIC, &t0);
-  if (record) {
-    for (k = 0; k < n; k++) {
-      arg[0] = k == 0 ? x : states + NX * (k - 1);
-      arg[1] = steps + NSTEP * k;
-      arg[2] = steps + NSTEP * k + 8;
-      arg[3] = steps + NSTEP * k + 12;
-      res[0] = states + NX * k;
-      res[1] = ys + NY * k;
-      if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
+  for (r = 0; r < repeat; r++) {
+    memcpy(x, head + 1, sizeof x);
+    res[0] = x_next;
+    res[1] = y;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    if (record) {
+      for (k = 0; k < n; k++) {
+        arg[0] = k == 0 ? x : states + NX * (k - 1);
+        arg[1] = steps + NSTEP * k;
+        arg[2] = steps + NSTEP * k + 8;
+        arg[3] = steps + NSTEP * k + 12;
+        res[0] = states + NX * k;
+        res[1] = ys + NY * k;
+        if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
+      }
+      memcpy(x, states + NX * (n - 1), sizeof x);
+    } else {
+      for (k = 0; k < n; k++) {
+        arg[0] = x;
+        arg[1] = steps + NSTEP * k;
+        arg[2] = steps + NSTEP * k + 8;
+        arg[3] = steps + NSTEP * k + 12;
+        if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
+        memcpy(x, x_next, sizeof x);
+      }
     }
-    memcpy(x, states + NX * (n - 1), sizeof x);
-  } else {
-    for (k = 0; k < n; k++) {
-      arg[0] = x;
-      arg[1] = steps + NSTEP * k;
-      arg[2] = steps + NSTEP * k + 8;
-      arg[3] = steps + NSTEP * k + 12;
-      if (closed_loop_step_method2(arg, res, iw, w, 0)) return 1;
-      memcpy(x, x_next, sizeof x);
-    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    walls[r] = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
   }
-  clock_gettime(CLOCK_MONOTONIC, &t1);
   out = fopen(argv[2], "wb");
   if (!out) return 1;
-  double wall = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+  double repeats = (double)repeat;
   fwrite(x, sizeof x, 1, out);
-  fwrite(&wall, sizeof wall, 1, out);
+  fwrite(&repeats, sizeof repeats, 1, out);
+  fwrite(walls, sizeof(double), (size_t)repeat, out);
   if (record) {
     fwrite(states, sizeof(double) * NX, (size_t)n, out);
     fwrite(ys, sizeof(double) * NY, (size_t)n, out);
@@ -102,5 +117,6 @@ int main(int argc, char **argv) {
   free(steps);
   free(states);
   free(ys);
+  free(walls);
   return 0;
 }

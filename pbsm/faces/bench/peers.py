@@ -144,24 +144,26 @@ def c_loop_build(case: Case, workdir: Path) -> Path:
     return exe
 
 
-def c_loop_run(case: Case, n: int, exe: Path, record: bool = False):
-    """Run the built C loop over ``n`` samples; returns its own timing of the loop and the final state,
-    and with ``record`` (every step's state and outputs stored, as pbsm's Result holds them) also the
-    states after each step ``(n, NX)`` and the outputs ``(n, NY)``."""
-    workdir = exe.parent
+def c_loop_run(case: Case, n: int, exe: Path, record: bool = False, repeat: int = 1):
+    """Run the built C loop over ``n`` samples, ``repeat`` times back to back in one process (the later
+    runs warm, as pbsm's runs in a loop are); returns the median of its own timings of the loop and
+    the final state, and with ``record`` (every step's state and outputs stored, as pbsm's Result
+    holds them) also the states after each step ``(n, NX)`` and the outputs ``(n, NY)``.
+
+    The inputs and outputs go through pipes, not files: writing megabytes to disk left the kernel
+    flushing them for tens of milliseconds after each run, which slowed whatever ran next."""
     head = np.concatenate([[n], case.xc0, case.gains, case.mu])
     faults = simulate.nominal_faults(case.man, n).T
     steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
-    inp, outp = workdir / "in.bin", workdir / "out.bin"
-    np.concatenate([head, steps.ravel()]).astype(np.float64).tofile(inp)
-    subprocess.run([str(exe), str(inp), str(outp), *(["record"] if record else [])], check=True)
-    data = np.fromfile(outp)
+    data_in = np.concatenate([head, steps.ravel()]).astype(np.float64).tobytes()
+    args = [str(exe), "/dev/stdin", "/dev/stdout", *(["record"] if record else []), str(repeat)]
+    data = np.frombuffer(subprocess.run(args, input=data_in, capture_output=True, check=True).stdout)
     nx = case.xc0.size
-    wall, final = float(data[nx]), data[:nx]
+    final, walls = data[:nx], data[nx + 1 : nx + 1 + int(data[nx])]
+    wall, body = float(np.median(walls)), data[nx + 1 + walls.size :]
     if not record:
         return wall, final
-    states = data[nx + 1 : nx + 1 + n * nx].reshape(n, nx)
-    return wall, final, states, data[nx + 1 + n * nx :].reshape(n, -1)
+    return wall, final, body[: n * nx].reshape(n, nx), body[n * nx :].reshape(n, -1)
 
 
 def c_loop(case: Case, n: int, workdir: Path, record: bool = False):
@@ -185,11 +187,9 @@ def batched(case: Case, runs: int, n: int, rng: np.random.Generator, threads: in
     def keep(res):
         return np.concatenate([res.q[-1], res.dq[-1]]), res.r.copy()
 
-    def call():
-        return simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads, reduce=keep)
-
-    call()  # compiled once
-    wall, kept = _timed(call)
+    wall, kept = _timed(
+        lambda: simulate.simulate_batch(case.man, case.ctl, case.spec, short, case.gains, mus, threads, reduce=keep)
+    )
     return wall, np.column_stack([k[0] for k in kept])
 
 
@@ -252,7 +252,8 @@ class CompiledPeer:
 
 def compile_time(case: Case) -> float:
     """Seconds to generate and compile the closed loop from an empty cache."""
-    fn = simulate.closed_loop_chunk(case.man, case.ctl, case.spec)
+    step = simulate.closed_loop_step(case.man, case.ctl, case.spec)
+    loop = {step.name().replace("closed_loop_step", "closed_loop"): (step, simulate.CHUNK)}
     with _empty_cache():
-        wall, _ = _timed(lambda: compile.compile_functions([fn], "pbsm_loop_method2"))
+        wall, _ = _timed(lambda: compile.compile_functions([], "pbsm_loop_method2", loop))
     return wall

@@ -37,6 +37,12 @@ def _ahead(r, peer, what):
     return None if p is None else r["ratios"][f"{peer}_over_pbsm_{what}"] > 1
 
 
+RATIO_METHOD = (
+    "implementations timed in the same alternating rounds (pbsm, numba and the C loops; the batches of "
+    "pbsm and numba): the median over the rounds of the ratio within each round; jax, timed in rounds "
+    "of its own: the ratio of the medians"
+)
+
 TARGETS = {
     "pbsm-compiled realtime factor >= 1000": lambda r: r["implementations"]["pbsm-compiled"]["realtime_factor"] >= 1000,
     "pbsm-compiled within 1.1x of the C loop (recording, as pbsm)": lambda r: r["ratios"]["pbsm_over_c_loop"] <= 1.1,
@@ -71,20 +77,33 @@ def _median(fn, repeat: int):
     return statistics.median(walls), out
 
 
-def _rounds(fns: dict, rounds: int, warm: int = 3) -> dict:
-    """``{name: (median wall, last output)}`` of ``fns`` timed in ``rounds`` alternating rounds; in
-    each round each runs ``warm`` times back to back (its code and data in cache, as in a loop of
-    runs) and counts with the median of those."""
+def _rounds(fns: dict, rounds: int, warm: int = 3, warmed: tuple = ()) -> dict:
+    """``{name: (median wall, last output, wall of each round)}`` of ``fns`` timed in ``rounds``
+    alternating rounds; in each round each runs ``warm`` times back to back (its code and data in
+    cache, as in a loop of runs) and counts with the median of those.  The names in ``warmed`` are
+    called once a round: they repeat their runs themselves and return that median (the C loops, which
+    repeat inside their own process).  The order turns by one each round, so that none always runs
+    right after the same other one (a C loop's process, say)."""
     walls: dict = {k: [] for k in fns}
     outs: dict = {}
-    for _ in range(rounds):
-        for k, fn in fns.items():
+    names = list(fns)
+    for r in range(rounds):
+        for k in names[r % len(names) :] + names[: r % len(names)]:
             inner = []
-            for _ in range(warm):
-                wall, outs[k] = fn()
+            for _ in range(1 if k in warmed else warm):
+                wall, outs[k] = fns[k]()
                 inner.append(wall)
             walls[k].append(statistics.median(inner))
-    return {k: (statistics.median(walls[k]), outs[k]) for k in fns}
+    return {k: (statistics.median(walls[k]), outs[k], walls[k]) for k in fns}
+
+
+def _paired(timed: dict, a: str, b: str) -> float:
+    """``a``'s time over ``b``'s: the median over the rounds of the ratio within each round.
+
+    This machine's speed changes by a third for seconds at a time (the same C loop took 6.9 or 8.6 ms
+    in consecutive runs); the two runs of a round see the same machine, so the ratio within a round
+    cancels that, where a ratio of the two medians would not."""
+    return statistics.median(x / y for x, y in zip(timed[a][2], timed[b][2], strict=True))
 
 
 def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
@@ -112,9 +131,11 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
     say("pbsm-compiled, " + "".join(f"{k}, " for k in alternating) + "C loop (alternating rounds)")
     single = {"pbsm-compiled": lambda: peers.pbsm_run(case, n_full, True)}
     single.update({name: (lambda p=p: p.run(n_full)) for name, p in alternating.items()})
-    single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe, record=True)[:2]
-    single["c-kernel"] = lambda: peers.c_loop_run(case, n_full, exe)
-    timed = _rounds(single, 3 if quick else 9)
+    warm = 3
+    single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe, record=True, repeat=warm)[:2]
+    single["c-kernel"] = lambda: peers.c_loop_run(case, n_full, exe, repeat=warm)
+    timed = _rounds(single, 3 if quick else 15, warm, warmed=("c-loop", "c-kernel"))
+    paired = dict(timed)  # the rounds shared by pbsm, numba and the C loops
     for name in (k for k in fast if k in APART):
         say(f"{name} (its own rounds)")
         timed.update(_rounds({name: lambda p=fast[name]: p.run(n_full)}, 3))
@@ -157,7 +178,7 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
     # the last state (the generated step alone)
     tip_after = peers.pbsm_run(case, n_full + 1, True)[1][n_full]
     for key, name in (("c_loop", "c-loop"), ("c_kernel", "c-kernel")):
-        c_wall, final = timed[name]
+        c_wall, final, _ = timed[name]
         rec[key] = {
             "wall_s": c_wall,
             "sim_duration_s": duration,
@@ -183,7 +204,8 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
             (apart if name in APART else batch)[f"{name}/{t}"] = lambda p=p, t=t: p.batch(runs, n_full, rng(), t)
     for fn in (*batch.values(), *apart.values()):
         fn()  # compiled (and JIT-compiled) once before the rounds
-    timed = _rounds(batch, 2 if quick else 3, warm=1 if quick else 2)
+    timed = _rounds(batch, 2 if quick else 7, warm=1 if quick else 2)
+    batch_rounds = dict(timed)
     if apart:
         timed.update(_rounds(apart, 2 if quick else 3, warm=1 if quick else 2))
     rec["batch_threads"] = {k.split("/")[1]: v[0] for k, v in timed.items() if k.startswith("pbsm-compiled/")}
@@ -214,12 +236,23 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
         }
     pbsm_single = rec["implementations"]["pbsm-compiled"]["wall_s"]
     rec["ratios"] = {
-        "pbsm_over_c_loop": pbsm_single / rec["c_loop"]["wall_s"],
-        "pbsm_over_c_kernel": pbsm_single / rec["c_kernel"]["wall_s"],
+        "pbsm_over_c_loop": _paired(paired, "pbsm-compiled", "c-loop"),
+        "pbsm_over_c_kernel": _paired(paired, "pbsm-compiled", "c-kernel"),
     }
+    pbsm_batch = f"pbsm-compiled/{rec['batch']['threads']}"
     for name in fast:
-        rec["ratios"][f"{name}_over_pbsm_single"] = rec["implementations"][name]["wall_s"] / pbsm_single
-        rec["ratios"][f"{name}_over_pbsm_batch"] = rec["batch_peers"][name]["wall_s"] / rec["batch"]["wall_s"]
+        peer_batch = f"{name}/{rec['batch_peers'][name]['threads']}"
+        rec["ratios"][f"{name}_over_pbsm_single"] = (
+            _paired(paired, name, "pbsm-compiled")
+            if name in paired
+            else rec["implementations"][name]["wall_s"] / pbsm_single
+        )
+        rec["ratios"][f"{name}_over_pbsm_batch"] = (
+            _paired(batch_rounds, peer_batch, pbsm_batch)
+            if peer_batch in batch_rounds
+            else rec["batch_peers"][name]["wall_s"] / rec["batch"]["wall_s"]
+        )
+    rec["ratio_method"] = RATIO_METHOD
 
     say("scaling")
     durations = (1.0, 2.0, 5.0, 10.0, 20.0)
