@@ -82,13 +82,14 @@ def _rounds(fns: dict, rounds: int, warm: int = 3, warmed: tuple = ()) -> dict:
     alternating rounds; in each round each runs ``warm`` times back to back (its code and data in
     cache, as in a loop of runs) and counts with the median of those.  The names in ``warmed`` are
     called once a round: they repeat their runs themselves and return that median (the C loops, which
-    repeat inside their own process).  The order turns by one each round, so that none always runs
-    right after the same other one (a C loop's process, say)."""
+    repeat inside their own process).  Each round runs them in an order of its own (drawn from a
+    fixed seed), so that none always runs right after the same other one: a run right after a C
+    loop's process measured up to a tenth slower."""
     walls: dict = {k: [] for k in fns}
     outs: dict = {}
-    names = list(fns)
-    for r in range(rounds):
-        for k in names[r % len(names) :] + names[: r % len(names)]:
+    names, shuffle = list(fns), np.random.default_rng(0)
+    for _ in range(rounds):
+        for k in shuffle.permutation(names):
             inner = []
             for _ in range(1 if k in warmed else warm):
                 wall, outs[k] = fns[k]()
