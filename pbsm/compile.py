@@ -32,6 +32,7 @@ __all__ = [
     "cache_dir",
     "c_compiler",
     "generate_source",
+    "LOOP_NONFINITE",
     "loop_source",
     "compile_functions",
     "BufferedCall",
@@ -77,6 +78,10 @@ def generate_source(functions: Sequence[ca.Function], libname: str) -> tuple[str
         return (Path(tmp, f"{libname}.c").read_text(), Path(tmp, f"{libname}.h").read_text())
 
 
+LOOP_NONFINITE = 2
+"""The status a compiled loop (:func:`loop_source`) returns when an output it wrote is not finite."""
+
+
 def loop_source(step: ca.Function, n: int, name: str) -> str:
     """C source of ``name``: ``n`` calls of the generated ``step`` (in the same translation unit) in a loop.
 
@@ -87,6 +92,11 @@ def loop_source(step: ca.Function, n: int, name: str) -> str:
     memory and copies them out, which cost about a twentieth of a closed-loop run.  The calling
     convention and the metadata functions are those of CasADi's generated code, so ``ca.external``
     loads it; a missing (NULL) input reads zeros and a missing output is not written, as there.
+
+    After the loop it scans what it wrote (the chunk still in cache) and returns
+    :data:`LOOP_NONFINITE` instead of 0 if an entry is not finite (all outputs written all the
+    same), so that the caller need not read the outputs again to know it; CasADi's own call
+    reports any non-zero status as a failed evaluation.
     """
     n_in, n_out = step.n_in(), step.n_out()
     for i in range(n_in):
@@ -121,6 +131,21 @@ CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casa
     r[0] = res[0] ? res[0] + k * size_out[0] : state[k % 2];
     for (i = 1; i < {n_out}; i++) r[i] = res[i] ? res[i] + k * size_out[i] : 0;
     if ({st}(a, r, iw, w, mem)) return 1;
+  }}
+  for (i = 0; i < {n_out}; i++) {{
+    /* x - x is 0 for a finite x and NaN otherwise; four sums of them (which vectorise, where an
+       OR of comparisons did not) are 0 exactly if all are finite */
+    const casadi_real* o = res[i];
+    casadi_int m = o ? {n} * size_out[i] : 0;
+    casadi_real d[4] = {{0, 0, 0, 0}};
+    for (k = 0; k + 4 <= m; k += 4) {{
+      d[0] += o[k] - o[k];
+      d[1] += o[k + 1] - o[k + 1];
+      d[2] += o[k + 2] - o[k + 2];
+      d[3] += o[k + 3] - o[k + 3];
+    }}
+    for (; k < m; k++) d[0] += o[k] - o[k];
+    if (d[0] + d[1] + d[2] + d[3] != 0) return {LOOP_NONFINITE};
   }}
   return 0;
 }}

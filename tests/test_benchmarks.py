@@ -56,6 +56,15 @@ def test_recording_c_loop_holds_the_python_loops_states_and_outputs(case, tmp_pa
     assert np.array_equal(final, states[-1])
 
 
+@pytest.mark.skipif(compile.c_compiler() is None, reason="no C compiler")
+def test_storing_c_loop_sends_back_only_its_final_state_and_timings(case, tmp_path):
+    exe = peers.c_loop_build(case, tmp_path)
+    _, final, states, _ = peers.c_loop_run(case, 300, exe, record=True)
+    out = peers.c_loop_run(case, 300, exe, record=True, repeat=2, keep=False)
+    assert len(out) == 2 and np.array_equal(out[1], final) and np.array_equal(final, states[-1])
+    assert out[0] > 0
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_batch_runs_are_the_single_runs(case, threads):
     rng = np.random.default_rng(5)
@@ -102,3 +111,24 @@ def test_missing_peer_names_the_extra(case, monkeypatch):
     assert set(skipped) == {"numba", "jax"}
     for msg in skipped.values():
         assert "\n" not in msg and ".[bench]" in msg
+
+
+def test_rounds_count_the_last_runs_of_each_round_and_pair_within_rounds():
+    from pbsm.faces.bench import run
+
+    calls = {"a": 0, "c": 0}
+
+    def slow_first(name, walls):
+        def fn():
+            i = calls[name]
+            calls[name] += 1
+            return walls[i % len(walls)], i
+
+        return fn
+
+    # "a": eight runs a round, the first five slow (warming up); "c" repeats inside itself (called once)
+    fns = {"a": slow_first("a", [9.0, 8.0, 7.5, 7.2, 7.1, 7.0, 7.0, 7.0]), "c": slow_first("c", [6.5])}
+    timed = run._rounds(fns, rounds=4, timed=3, warmup=5, warmed=("c",))
+    assert calls == {"a": 32, "c": 4}
+    assert timed["a"][0] == 7.0 and timed["a"][2] == [7.0] * 4 and timed["a"][1] == 31
+    assert run._paired(timed, "a", "c") == 7.0 / 6.5

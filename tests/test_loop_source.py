@@ -73,3 +73,38 @@ def test_a_step_that_cannot_be_looped_is_refused_naming_the_part():
     sparse = ca.SX.sym("s", ca.Sparsity.lower(2))
     with pytest.raises(ValueError, match="input i1 of g is not a dense column"):
         compile.loop_source(ca.Function("g", [x, sparse], [x + sparse[0, 0]]), N, "g_loop")
+
+
+def _buffered(fn, *args):
+    """Evaluate ``fn`` through its buffer interface (as the closed loop does): its status and outputs."""
+    ins = [
+        np.asfortranarray(np.atleast_2d(np.asarray(a, dtype=float)).reshape(fn.size_in(i), order="F"))
+        for i, a in enumerate(args)
+    ]
+    outs = [np.zeros(fn.size_out(i), order="F") for i in range(fn.n_out())]
+    buf, evaluate = fn.buffer()
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
+    for i, a in enumerate(outs):
+        buf.set_res(i, memoryview(a.reshape(-1, order="F")))
+    evaluate()
+    return buf.ret(), outs
+
+
+@needs_cc
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+def test_the_loop_reports_an_output_that_is_not_finite_and_writes_them_all(tmp_path, monkeypatch, bad):
+    monkeypatch.setenv("PBSM_CACHE_DIR", str(tmp_path))
+    step = _step("toy_step4")
+    loop = compile.compile_functions([], "toy_loop4", {"toy_loop4": (step, N)})["toy_loop4"]
+    x0, u, p = _inputs()
+    status, outs = _buffered(loop, x0, u, p)
+    assert status == 0 and np.all(np.isfinite(outs[1]))
+    u[0, N - 2] = bad  # only the second-to-last call's sqrt(1 + u^2) and the states after it
+    status, outs = _buffered(loop, x0, u, p)
+    assert status == compile.LOOP_NONFINITE
+    want = step.mapaccum("m", N, [0], [0])(x0, u, p)
+    assert np.array_equal(outs[1], np.asarray(want[1]), equal_nan=True)  # written all the same
+    assert not np.isfinite(outs[1][1, N - 2]) and np.all(np.isfinite(outs[1][:, : N - 2]))
+    with pytest.raises(RuntimeError):  # a plain CasADi call reports the status as a failure
+        loop(x0, u, p)

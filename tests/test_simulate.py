@@ -116,3 +116,32 @@ def test_a_bad_reference_is_one_line_naming_the_part(man, ctl, exp):
         simulate.simulate_batch(man, ctl, spec, dataclasses.replace(ref, q_d=nan), gains, np.c_[mu, mu])
     with pytest.raises(ValueError, match="the reference has no samples"):
         simulate.simulate(man, ctl, spec, ref.head(0), gains, mu)
+
+
+def test_a_diverging_run_is_named_alike_by_the_compiled_loop_and_the_vm():
+    """The compiled loop's own finiteness check (pbsm.compile.loop_source) and the VM's path through
+    the whole arrays find the same first non-finite sample and quantity."""
+    overrides = {"sampling.period_s": 0.1}
+    messages = []
+    for compiled in (True, False):
+        with pytest.raises(simulate.DivergenceError) as info:
+            experiments.run("circle", "method1", overrides=overrides, compiled=compiled)
+        messages.append(str(info.value))
+    assert messages[0] == messages[1] and "not finite at t = " in messages[0]
+
+
+def test_a_run_found_non_finite_only_in_its_padding_is_a_result(man, ctl, exp):
+    """The compiled loop checks whole chunks, the padding after the run's last sample included;
+    a run whose own samples are all finite is returned all the same."""
+    ref = experiments.reference("circle", man, exp).head(300)
+    spec = CONTROLLERS["method2"]
+    gains = np.array(controllers.controller_gains(spec, ctl, man.sampling.period_s))
+    mu = np.asarray(ctl.model_error.vector(1.0))
+    res = simulate.simulate(man, ctl, spec, ref, gains, mu)
+    st = np.column_stack([res.q, res.dq, res.p, np.zeros((len(ref), simulate.N_XC + 4))])
+    y = np.zeros((len(ref), simulate.N_Y))
+    again = simulate._result(spec, ref, st, y, gains, mu, res.fault, None, finite=False)
+    assert again.q is not None and np.array_equal(again.q, res.q)
+    st[17, 3] = np.nan
+    with pytest.raises(simulate.DivergenceError, match="joint speed dq 2 is not finite at t = 0.017 s"):
+        simulate._result(spec, ref, st, y, gains, mu, res.fault, None, finite=False)

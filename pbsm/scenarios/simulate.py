@@ -241,7 +241,13 @@ def closed_loop_chunk(
     ``fault``; ``params``, ``mu`` (and ``theta`` with ``plant_params``, see :func:`closed_loop_step`)
     given per sample too (repeat one column to hold them)."""
     step = closed_loop_step(man, ctl, get_controller(controller), payload, model_man, tuple(plant_params))
-    return step.mapaccum(step.name().replace("closed_loop_step", "closed_loop"), n, [0], [0])
+    return step.mapaccum(chunk_name(step), n, [0], [0])
+
+
+def chunk_name(step: ca.Function) -> str:
+    """The name of the chunk function over ``step`` (``closed_loop_step_X`` -> ``closed_loop_X``), the
+    same for the mapaccum and for the compiled loop (:func:`pbsm.compile.loop_source`)."""
+    return step.name().replace("closed_loop_step", "closed_loop")
 
 
 _COMPILED: dict = {}
@@ -269,7 +275,7 @@ def chunk_runner(
     if key not in _COMPILED:
         if compiled:  # the step and a plain loop over it (compile.loop_source): the same function as the mapaccum
             step = closed_loop_step(man, ctl, controller, payload, model_man, plant_params)
-            name = step.name().replace("closed_loop_step", "closed_loop")
+            name = chunk_name(step)
             tag = ("_payload" if payload else "") + ("_parametric" if plant_params else "")
             fn = compile.compile_functions([], f"pbsm_loop_{controller.ident}{tag}", {name: (step, CHUNK)})[name]
         else:
@@ -373,9 +379,10 @@ class Result:
         return np.hypot(*(self.r_d - self.r).T)
 
 
-def _result(controller, ref, st, yb, gains, mu, faults, meta) -> Result:
+def _result(controller, ref, st, yb, gains, mu, faults, meta, finite: bool | None = None) -> Result:
     """One run's :class:`Result` on views of its state rows ``st`` and outputs ``yb`` (:data:`Y`), one a sample;
-    :class:`DivergenceError` if it went non-finite (:func:`check_finite`)."""
+    :class:`DivergenceError` if it went non-finite (:func:`check_finite`).  ``finite`` is what the
+    compiled loop found (:func:`_iterate`), ``None`` if it did not look."""
     res = Result(
         t=ref.t,
         q=st[:, plant.Q],
@@ -399,8 +406,10 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta) -> Result:
         events=ref.events,
         meta={"controller": controller.name, "gains": gains.tolist(), "mu": mu.tolist(), **(meta or {})},
     )
+    if finite:
+        return res
     with np.errstate(invalid="ignore", over="ignore"):
-        if np.isfinite(st.sum() + yb.sum()):
+        if finite is None and np.isfinite(st.sum() + yb.sum()):
             return res  # all finite (the sum of the contiguous blocks; an overflow only sends it to the search)
     check_finite(res)  # names the first non-finite command or plant quantity
     for block, what in ((st, "closed-loop state"), (yb, "loop output")):
@@ -408,7 +417,7 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta) -> Result:
         if bad.any():
             k, col = np.argwhere(bad)[0]
             raise _diverged(res, int(k), f"{what} entry {col + 1}")
-    return res  # finite after all: the sum overflowed
+    return res  # finite after all: the sum overflowed, or only the padding after the run is not
 
 
 @functools.lru_cache(maxsize=8)
@@ -499,13 +508,16 @@ def _buffer(fn: ca.Function):
     return bufs[id(fn)][1:]
 
 
-def _iterate(fn: ca.Function, refs, hands, fault_in, x0, gains, mu, out=None) -> tuple[np.ndarray, np.ndarray]:
+def _iterate(
+    fn: ca.Function, refs, hands, fault_in, x0, gains, mu, out=None
+) -> tuple[np.ndarray, np.ndarray, bool | None]:
     """One run: the chunk function ``fn`` over the inputs of :func:`_sample_inputs`.
 
     Every chunk reads its inputs from the run's arrays and writes its states and outputs straight
     into the run's result arrays (CasADi's buffer interface pointed at their slices: no copies).
     Returns the states (row ``k``: the closed-loop state at sample ``k``) and the outputs, for the
-    padded length (into ``out``, if given).
+    padded length (into ``out``, if given), and whether they are all finite: the compiled loop
+    checks what it wrote (:func:`pbsm.compile.loop_source`); ``None`` from the VM's, which does not.
     """
     n_pad = hands.shape[0]
     states, y = out if out is not None else (np.empty((n_pad + 1, x0.size)), np.empty((n_pad, fn.size1_out(1))))
@@ -519,6 +531,8 @@ def _iterate(fn: ca.Function, refs, hands, fault_in, x0, gains, mu, out=None) ->
     set_arg(4, _flat(held_gains))
     set_arg(5, _flat(held_mu))
     per_sample_faults = fault_in.shape[0] == n_pad
+    # the compiled chunk is always chunk_runner's loop (its library named by its source's hash)
+    finite = True if fn.class_name() == "External" else None
     if not per_sample_faults:
         set_arg(3, _flat(fault_in))
     for start in range(0, n_pad, CHUNK):
@@ -531,9 +545,11 @@ def _iterate(fn: ca.Function, refs, hands, fault_in, x0, gains, mu, out=None) ->
         set_res(0, _flat(states[start + 1 : end + 1]))
         set_res(1, _flat(y[start:end]))
         evaluate()
-        if buf.ret() != 0:
+        if buf.ret() == compile.LOOP_NONFINITE:
+            finite = False
+        elif buf.ret() != 0:
             raise RuntimeError(f"evaluating {fn.name()} failed (status {buf.ret()})")
-    return states, y
+    return states, y, finite
 
 
 def _run(run, man, ctl, controller, ref, gains, mus, meta) -> list[Result]:
@@ -542,8 +558,8 @@ def _run(run, man, ctl, controller, ref, gains, mus, meta) -> list[Result]:
     refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n + (-n) % CHUNK)
     out = []
     for b in range(mus.shape[1]):
-        states, y = _iterate(run.fn, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
-        out.append(_result(controller, ref, states[:n], y[:n], gains, mus[:, b], faults, meta))
+        states, y, finite = _iterate(run.fn, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
+        out.append(_result(controller, ref, states[:n], y[:n], gains, mus[:, b], faults, meta, finite))
     return out
 
 
@@ -645,11 +661,11 @@ def simulate_batch(
     def one(b: int):
         mu = np.ascontiguousarray(mus[:, b])
         if reduce is None:
-            states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
-            return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta)
+            states, y, finite = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
+            return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, finite)
         with _run_arrays(shape_x, shape_y) as out:
-            states, y = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
-            kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta))
+            states, y, finite = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
+            kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, finite))
             where = _sharing(kept, out)
         if where is not None:
             raise ValueError(

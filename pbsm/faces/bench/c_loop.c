@@ -1,16 +1,18 @@
 /* The generated closed-loop step (closed_loop_step_method2) iterated by a pure C loop, no Python.
  *
- *   c_loop INPUT OUTPUT [record] [REPEAT]
+ *   c_loop INPUT OUTPUT [store|record] [REPEAT]
  *     INPUT: doubles N, xc[NX], gains[NG], mu[NMU], then per step ref[8], hand[4], fault[13]
  *     OUTPUT: doubles xc after N steps, REPEAT, the wall time in seconds of each of the REPEAT runs,
  *     and with "record" the closed-loop state after every step (N x NX) and every step's outputs y
  *     (N x NY)
  *
- * With "record" every step writes its state and outputs into arrays of the whole run (allocated and
- * touched before the clock starts), as pbsm's Result holds them; without it the state is copied
- * back and the outputs are overwritten each step (the kernel alone).  The run is repeated REPEAT
- * times (default 1) back to back in this process, each from the same initial state, so that the
- * later runs find their code and data in cache as a loop of runs does.  NX and NY (the sizes of the
+ * With "store" or "record" every step writes its state and outputs into arrays of the whole run
+ * (allocated and touched before the clock starts), as pbsm's Result holds them; "record" also
+ * writes them out, "store" (for timing) does not, so that its reader allocates nothing large;
+ * without either the state is copied back and the outputs are overwritten each step (the kernel
+ * alone).  The run is repeated REPEAT times (default 1) back to back in this process, each from the
+ * same initial state, so that the later runs find their code and data in cache as a loop of runs
+ * does.  NX and NY (the sizes of the
  * closed-loop state and of the outputs) come from the build (-D).
  */
 #include <stdio.h>
@@ -33,18 +35,19 @@ int main(int argc, char **argv) {
   double head[1 + NX + NG + NMU], x[NX], x_next[NX], y[NY];
   double *steps, *states = NULL, *ys = NULL, *walls;
   long n, k, repeat = 1, r;
-  int record, a = 3;
+  int record, store, a = 3;
   char *end;
   struct timespec t0, t1;
   FILE *in, *out;
   record = argc > a && strcmp(argv[a], "record") == 0;
-  a += record;
+  store = record || (argc > a && strcmp(argv[a], "store") == 0);
+  a += store;
   if (argc > a) {
     repeat = strtol(argv[a], &end, 10);
     a += *end == '\0' && repeat >= 1;
   }
   if (argc < 3 || argc != a) {
-    fprintf(stderr, "usage: c_loop INPUT OUTPUT [record] [REPEAT], REPEAT a whole number >= 1\n");
+    fprintf(stderr, "usage: c_loop INPUT OUTPUT [store|record] [REPEAT], REPEAT a whole number >= 1\n");
     return 2;
   }
   in = fopen(argv[1], "rb");
@@ -63,7 +66,7 @@ int main(int argc, char **argv) {
     return 1;
   }
   fclose(in);
-  if (record) {
+  if (store) {
     states = malloc(sizeof(double) * NX * (size_t)n);
     ys = malloc(sizeof(double) * NY * (size_t)n);
     if (!states || !ys) return 1;
@@ -79,7 +82,7 @@ int main(int argc, char **argv) {
     res[0] = x_next;
     res[1] = y;
     clock_gettime(CLOCK_MONOTONIC, &t0);
-    if (record) {
+    if (store) {
       for (k = 0; k < n; k++) {
         arg[0] = k == 0 ? x : states + NX * (k - 1);
         arg[1] = steps + NSTEP * k;

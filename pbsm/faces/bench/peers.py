@@ -32,6 +32,7 @@ class Case:
         self.xc0 = simulate.initial_state(man, ctl, ref.q_d[0])
         self.refs = ref.stacked()
         self.numpy = NumpyModel(man, ctl, self.gains, self.mu)
+        self.c_inputs: dict = {}  # the C loop's input of n samples (c_loop_run), laid out once
 
     def steps(self, duration_s: float) -> int:
         return min(len(self.ref), int(round(duration_s / self.man.sampling.period_s)))
@@ -144,24 +145,34 @@ def c_loop_build(case: Case, workdir: Path) -> Path:
     return exe
 
 
-def c_loop_run(case: Case, n: int, exe: Path, record: bool = False, repeat: int = 1):
+def c_loop_run(case: Case, n: int, exe: Path, record: bool = False, repeat: int = 1, keep: bool = True, skip: int = 0):
     """Run the built C loop over ``n`` samples, ``repeat`` times back to back in one process (the later
-    runs warm, as pbsm's runs in a loop are); returns the median of its own timings of the loop and
-    the final state, and with ``record`` (every step's state and outputs stored, as pbsm's Result
-    holds them) also the states after each step ``(n, NX)`` and the outputs ``(n, NY)``.
+    runs warm, as pbsm's runs in a loop are); returns the median of its own timings of the loop but
+    the first ``skip`` and the final state, and with ``record`` (every step's state and outputs
+    stored, as pbsm's Result holds them) also the states after each step ``(n, NX)`` and the outputs
+    ``(n, NY)``, unless ``keep`` is false (the timed rounds: the loop stores them all the same, but sends back only the
+    final state and its timings).
 
     The inputs and outputs go through pipes, not files: writing megabytes to disk left the kernel
-    flushing them for tens of milliseconds after each run, which slowed whatever ran next."""
-    head = np.concatenate([[n], case.xc0, case.gains, case.mu])
-    faults = simulate.nominal_faults(case.man, n).T
-    steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
-    data_in = np.concatenate([head, steps.ravel()]).astype(np.float64).tobytes()
-    args = [str(exe), "/dev/stdin", "/dev/stdout", *(["record"] if record else []), str(repeat)]
-    data = np.frombuffer(subprocess.run(args, input=data_in, capture_output=True, check=True).stdout)
+    flushing them for tens of milliseconds after each run, which slowed whatever ran next.  The
+    input is laid out once per ``n`` and the timed rounds read back a few doubles, so that this
+    process allocates and frees nothing large around a timed C run: the megabytes of the recorded
+    run read back and freed let the allocator hand their pages back to the system, and the next
+    pbsm run took about 900 page faults (2-3 ms on this machine) getting them again."""
+    if n not in case.c_inputs:
+        head = np.concatenate([[n], case.xc0, case.gains, case.mu])
+        faults = simulate.nominal_faults(case.man, n).T
+        steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
+        case.c_inputs[n] = np.concatenate([head, steps.ravel()]).astype(np.float64).tobytes()
+    mode = ("record" if keep else "store") if record else "last"
+    args = [str(exe), "/dev/stdin", "/dev/stdout", *([mode] if record else []), str(repeat)]
+    data = np.frombuffer(subprocess.run(args, input=case.c_inputs[n], capture_output=True, check=True).stdout)
     nx = case.xc0.size
-    final, walls = data[:nx], data[nx + 1 : nx + 1 + int(data[nx])]
-    wall, body = float(np.median(walls)), data[nx + 1 + walls.size :]
-    if not record:
+    final, walls = data[:nx].copy(), data[nx + 1 : nx + 1 + int(data[nx])]
+    if not 0 <= skip < walls.size:
+        raise ValueError(f"skip = {skip} of {walls.size} runs; it must leave at least one")
+    wall, body = float(np.median(walls[skip:])), data[nx + 1 + walls.size :]
+    if not (record and keep):
         return wall, final
     return wall, final, body[: n * nx].reshape(n, nx), body[n * nx :].reshape(n, -1)
 
@@ -253,7 +264,7 @@ class CompiledPeer:
 def compile_time(case: Case) -> float:
     """Seconds to generate and compile the closed loop from an empty cache."""
     step = simulate.closed_loop_step(case.man, case.ctl, case.spec)
-    loop = {step.name().replace("closed_loop_step", "closed_loop"): (step, simulate.CHUNK)}
+    loop = {simulate.chunk_name(step): (step, simulate.CHUNK)}
     with _empty_cache():
         wall, _ = _timed(lambda: compile.compile_functions([], "pbsm_loop_method2", loop))
     return wall

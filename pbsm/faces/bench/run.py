@@ -32,6 +32,13 @@ right after a JAX call, back to 7.5 ms once it stopped), which alternating round
 others."""
 
 
+WARMUP_RUNS, TIMED_RUNS = 5, 3
+"""Single runs: each implementation runs ``WARMUP_RUNS + TIMED_RUNS`` times back to back in a round and
+counts with the median of the last ``TIMED_RUNS`` (:func:`_rounds`).  Measured here, ten runs back to
+back after another implementation's: pbsm 8.1, 7.5, 7.2, 7.1, then 7.0-7.1 ms; the C loop's 7.7,
+7.0, 6.8, 6.9, then 6.5-6.6 ms (with a run at 7.2); both flat from the fifth run on."""
+
+
 def _ahead(r, peer, what):
     p = r["implementations"].get(peer) if what == "single" else r["batch_peers"].get(peer)
     return None if p is None else r["ratios"][f"{peer}_over_pbsm_{what}"] > 1
@@ -39,8 +46,9 @@ def _ahead(r, peer, what):
 
 RATIO_METHOD = (
     "implementations timed in the same alternating rounds (pbsm, numba and the C loops; the batches of "
-    "pbsm and numba): the median over the rounds of the ratio within each round; jax, timed in rounds "
-    "of its own: the ratio of the medians"
+    "pbsm and numba): the median over the rounds of the ratio within each round (round_walls_s); a "
+    f"single run counts with the median of the last {TIMED_RUNS} of {WARMUP_RUNS + TIMED_RUNS} runs back "
+    "to back; jax, timed in rounds of its own: the ratio of the medians"
 )
 
 TARGETS = {
@@ -77,24 +85,26 @@ def _median(fn, repeat: int):
     return statistics.median(walls), out
 
 
-def _rounds(fns: dict, rounds: int, warm: int = 3, warmed: tuple = ()) -> dict:
+def _rounds(fns: dict, rounds: int, timed: int = 3, warmup: int = 0, warmed: tuple = ()) -> dict:
     """``{name: (median wall, last output, wall of each round)}`` of ``fns`` timed in ``rounds``
-    alternating rounds; in each round each runs ``warm`` times back to back (its code and data in
-    cache, as in a loop of runs) and counts with the median of those.  The names in ``warmed`` are
-    called once a round: they repeat their runs themselves and return that median (the C loops, which
-    repeat inside their own process).  Each round runs them in an order of its own (drawn from a
-    fixed seed), so that none always runs right after the same other one: a run right after a C
-    loop's process measured up to a tenth slower."""
+    alternating rounds; in each round each runs ``warmup + timed`` times back to back and counts
+    with the median of its last ``timed`` runs (its code and data in cache, as in a loop of runs: the
+    first runs after another implementation's are slower, pbsm's first three by 0.7, 0.3 and 0.15 ms
+    on this machine even after nothing but 25 ms of sleep or of a Python busy loop, the C loop's
+    first in its process by 1 ms, see :data:`WARMUP_RUNS`).  The names in ``warmed`` are called once
+    a round: they repeat their runs themselves and return the median of their last ``timed`` (the
+    C loops, which repeat inside their own process).  Each round runs them in an order of its own
+    (drawn from a fixed seed), so that none always runs right after the same other one."""
     walls: dict = {k: [] for k in fns}
     outs: dict = {}
     names, shuffle = list(fns), np.random.default_rng(0)
     for _ in range(rounds):
         for k in shuffle.permutation(names):
             inner = []
-            for _ in range(1 if k in warmed else warm):
+            for _ in range(1 if k in warmed else warmup + timed):
                 wall, outs[k] = fns[k]()
                 inner.append(wall)
-            walls[k].append(statistics.median(inner))
+            walls[k].append(statistics.median(inner[-timed:]))
     return {k: (statistics.median(walls[k]), outs[k], walls[k]) for k in fns}
 
 
@@ -132,14 +142,14 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
     say("pbsm-compiled, " + "".join(f"{k}, " for k in alternating) + "C loop (alternating rounds)")
     single = {"pbsm-compiled": lambda: peers.pbsm_run(case, n_full, True)}
     single.update({name: (lambda p=p: p.run(n_full)) for name, p in alternating.items()})
-    warm = 3
-    single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe, record=True, repeat=warm)[:2]
-    single["c-kernel"] = lambda: peers.c_loop_run(case, n_full, exe, repeat=warm)
-    timed = _rounds(single, 3 if quick else 15, warm, warmed=("c-loop", "c-kernel"))
+    warmup, counted = WARMUP_RUNS, TIMED_RUNS
+    single["c-loop"] = lambda: peers.c_loop_run(case, n_full, exe, True, warmup + counted, False, warmup)
+    single["c-kernel"] = lambda: peers.c_loop_run(case, n_full, exe, repeat=warmup + counted, skip=warmup)
+    timed = _rounds(single, 3 if quick else 15, counted, warmup, warmed=("c-loop", "c-kernel"))
     paired = dict(timed)  # the rounds shared by pbsm, numba and the C loops
     for name in (k for k in fast if k in APART):
         say(f"{name} (its own rounds)")
-        timed.update(_rounds({name: lambda p=fast[name]: p.run(n_full)}, 3))
+        timed.update(_rounds({name: lambda p=fast[name]: p.run(n_full)}, 3, counted, warmup))
     tips_ref = timed["pbsm-compiled"][1]
     impl = {"pbsm-compiled": (timed["pbsm-compiled"][0], duration, tips_ref)}
     say("pbsm-vm")
@@ -205,10 +215,10 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
             (apart if name in APART else batch)[f"{name}/{t}"] = lambda p=p, t=t: p.batch(runs, n_full, rng(), t)
     for fn in (*batch.values(), *apart.values()):
         fn()  # compiled (and JIT-compiled) once before the rounds
-    timed = _rounds(batch, 2 if quick else 7, warm=1 if quick else 2)
+    timed = _rounds(batch, 2 if quick else 7, 1 if quick else 2)
     batch_rounds = dict(timed)
     if apart:
-        timed.update(_rounds(apart, 2 if quick else 3, warm=1 if quick else 2))
+        timed.update(_rounds(apart, 2 if quick else 3, 1 if quick else 2))
     rec["batch_threads"] = {k.split("/")[1]: v[0] for k, v in timed.items() if k.startswith("pbsm-compiled/")}
 
     def best(name):
@@ -254,6 +264,7 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
             else rec["batch_peers"][name]["wall_s"] / rec["batch"]["wall_s"]
         )
     rec["ratio_method"] = RATIO_METHOD
+    rec["round_walls_s"] = {k: list(v[2]) for k, v in (*paired.items(), *batch_rounds.items())}
 
     say("scaling")
     durations = (1.0, 2.0, 5.0, 10.0, 20.0)
