@@ -145,3 +145,33 @@ def test_a_run_found_non_finite_only_in_its_padding_is_a_result(man, ctl, exp):
     st[17, 3] = np.nan
     with pytest.raises(simulate.DivergenceError, match="joint speed dq 2 is not finite at t = 0.017 s"):
         simulate._result(spec, ref, st, y, gains, mu, res.fault, None, finite=False)
+
+
+def test_a_reference_holds_its_parts_in_the_block_a_run_reads(man, ctl, exp):
+    import dataclasses
+
+    ref = experiments.reference("circle", man, exp)
+    for r in (ref, ref.head(1000), dataclasses.replace(ref, q_d=ref.q_d + 0.01)):
+        block = r.packed()
+        assert block is not None and block.shape == (len(r), 8)
+        assert np.array_equal(block, np.column_stack([r.q_d, r.dq_d, r.r_d, r.dr_d]))
+    given = ref.q_d.copy()
+    mine = trajectories.Reference(ref.t, given, ref.dq_d, ref.r_d, ref.dr_d, ref.hand)
+    given[0, 0] = 99.0  # the array passed in is copied, not held
+    assert mine.q_d[0, 0] == ref.q_d[0, 0] and mine.packed() is not None
+    # parts that are not one block (put in past the constructor) are laid out by the run instead:
+    # the same run
+    spec = CONTROLLERS["method2"]
+    gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
+    mu = ctl.model_error.vector(1.0)
+    short = ref.head(2000)
+    loose = ref.head(2000)
+    object.__setattr__(loose, "dq_d", short.dq_d.copy())
+    assert loose.packed() is None
+    a = simulate.simulate(man, ctl, spec, short, gains, mu)
+    b = simulate.simulate(man, ctl, spec, loose, gains, mu)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.p_ref, b.p_ref)
+    # changed in place, the reference is what the run reads
+    short.q_d[1500:, 0] += 0.02
+    c = simulate.simulate(man, ctl, spec, short, gains, mu)
+    assert np.array_equal(c.q[:1500], a.q[:1500]) and not np.array_equal(c.q, a.q)

@@ -445,15 +445,19 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
     of the reference and the faults and lets go of the hand; it is never part of a result.  Laid
     out once, they are read by every run of a batch.
     """
-    _check_reference(ref)
+    packed = ref.packed()  # the reference's own block, if its parts are still laid out so
+    _check_reference(ref, packed)
     n = len(ref)
-    refs = np.empty((n_pad, 8))
-    # each (n, 2) part written as one complex column: a strided copy of 16-byte items is about four
-    # times faster than NumPy's copy of pairs of doubles into every eighth and ninth place
-    pairs = refs.view(np.complex128)
-    for i, part in enumerate((ref.q_d, ref.dq_d, ref.r_d, ref.dr_d)):
-        pairs[:n, i] = np.ascontiguousarray(part, dtype=float).view(np.complex128)[:, 0]
-    refs[n:] = refs[n - 1]
+    if packed is not None and n == n_pad:
+        refs = packed  # read as it is: a row a sample is what the loop reads
+    else:
+        refs = np.empty((n_pad, 8))
+        # each (n, 2) part written as one complex column: a strided copy of 16-byte items is about four
+        # times faster than NumPy's copy of pairs of doubles into every eighth and ninth place
+        pairs = refs.view(np.complex128)
+        for i, part in enumerate((ref.q_d, ref.dq_d, ref.r_d, ref.dr_d)):
+            pairs[:n, i] = np.ascontiguousarray(part, dtype=float).view(np.complex128)[:, 0]
+        refs[n:] = refs[n - 1]
     hands = ref.hand if n == n_pad else np.zeros((n_pad, 4))
     if n != n_pad:
         hands[:n] = ref.hand
@@ -471,8 +475,10 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
     return refs, hands, fault_in, faults, x0
 
 
-def _check_reference(ref: trajectories.Reference) -> None:
-    """A one-line ValueError naming the part of ``ref`` that has the wrong shape or is not finite."""
+def _check_reference(ref: trajectories.Reference, packed: np.ndarray | None = None) -> None:
+    """A one-line ValueError naming the part of ``ref`` that has the wrong shape or is not finite
+    (``packed``: :meth:`~pbsm.scenarios.trajectories.Reference.packed`, whose four parts are summed
+    at once: a finite sum is a finite block, and only a sum that is not leads to the search)."""
     n = len(ref)
     if n < 1:
         raise ValueError("the reference has no samples; it needs at least one")
@@ -484,6 +490,12 @@ def _check_reference(ref: trajectories.Reference) -> None:
         shape = np.shape(part)
         if shape != (n, width):
             raise ValueError(f"reference {name} has shape {shape}; it must be ({n}, {width}), a row per sample of t")
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = packed is not None and bool(np.isfinite(packed.sum()))
+    for name in widths:
+        part = getattr(ref, name)
+        if part is None or (finite and name in trajectories.Reference.PARTS):
+            continue
         if not np.all(np.isfinite(part)):
             raise ValueError(f"reference {name} is not finite everywhere; it must be")
 

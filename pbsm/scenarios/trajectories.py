@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -22,7 +23,11 @@ __all__ = ["Reference", "circle", "step", "switch", "push", "hand_force", "circl
 @dataclass(frozen=True)
 class Reference:
     """A sampled reference: rows are samples ``k = 0..N-1`` at ``t = t0 + k T`` (``t0 = 0`` but for the
-    step, which starts early to let the arm settle)."""
+    step, which starts early to let the arm settle).
+
+    ``q_d``, ``dq_d``, ``r_d`` and ``dr_d`` given as ``(N, 2)`` arrays are copied into one block of a
+    sample a row (:meth:`packed`) and held as views of it: the closed loop reads that block as it is.
+    Changing them in place changes the reference; the arrays passed in are not held."""
 
     t: np.ndarray  # (N,)
     q_d: np.ndarray  # (N, 2) rad
@@ -34,8 +39,61 @@ class Reference:
     fault: np.ndarray | None = None  # (N, 13) fault inputs (pbsm.scenarios.simulate.nominal_faults if None)
     x0: np.ndarray | None = None  # initial plant state, if not at rest on q_d[0]
 
+    PARTS: ClassVar[tuple[str, ...]] = ("q_d", "dq_d", "r_d", "dr_d")  # the parts of a row of packed()
+
+    def __post_init__(self):
+        # the four reference parts become views of one (N, 8) block, one sample a row: the layout the
+        # closed loop reads, so that a run takes it as it is (packed()); parts that are not (N, 2)
+        # arrays of numbers are left as they are, for the run to refuse naming the part
+        if self.packed() is not None:
+            return
+        parts = {name: getattr(self, name) for name in self.PARTS}
+        try:
+            arrays = [np.asarray(part, dtype=float) for part in parts.values()]
+            n = len(self.t)
+        except (TypeError, ValueError):
+            return
+        if any(a.shape != (n, 2) for a in arrays):
+            return
+        block = np.empty((n, 2 * len(self.PARTS)))
+        for i, (name, a) in enumerate(zip(parts, arrays, strict=True)):
+            block[:, 2 * i : 2 * i + 2] = a
+            object.__setattr__(self, name, block[:, 2 * i : 2 * i + 2])
+
     def __len__(self) -> int:
         return self.t.size
+
+    def packed(self) -> np.ndarray | None:
+        """``(N, 8)``: ``[q_d, dq_d, r_d, dr_d]`` of a sample a row, a view of the memory the four parts
+        are views of, or None if they are not laid out so (the parts of a reference as built, or of its
+        :meth:`head`, are; parts assigned afterwards, or mutated into other arrays, need not be)."""
+        first = self.q_d
+        base = getattr(first, "base", None)
+        if not (
+            isinstance(base, np.ndarray)
+            and base.dtype == np.float64
+            and base.ndim == 2
+            and base.shape[1] == 2 * len(self.PARTS)
+            and base.flags.c_contiguous
+        ):
+            return None
+        row = base.strides[0]
+        start = first.__array_interface__["data"][0]
+        offset = start - base.__array_interface__["data"][0]
+        n = len(first) if first.ndim == 2 else -1
+        for i, name in enumerate(self.PARTS):
+            part = getattr(self, name)
+            if not (
+                isinstance(part, np.ndarray)
+                and part.base is base
+                and part.shape == (n, 2)
+                and part.strides == (row, base.itemsize)
+                and part.__array_interface__["data"][0] == start + 2 * i * base.itemsize
+            ):
+                return None
+        if offset % row or n != len(self.t):
+            return None
+        return base[offset // row : offset // row + n]
 
     def head(self, n: int) -> Reference:
         """The first ``n`` samples."""
