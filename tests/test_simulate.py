@@ -175,3 +175,28 @@ def test_a_reference_holds_its_parts_in_the_block_a_run_reads(man, ctl, exp):
     short.q_d[1500:, 0] += 0.02
     c = simulate.simulate(man, ctl, spec, short, gains, mu)
     assert np.array_equal(c.q[:1500], a.q[:1500]) and not np.array_equal(c.q, a.q)
+
+
+def test_the_chunk_runner_is_found_by_value_and_by_identity():
+    from pbsm import params
+
+    man_a, man_b = params.load_manipulator(), params.load_manipulator()
+    ctl = params.load_controllers()
+    assert man_a is not man_b and man_a == man_b
+    first = simulate.chunk_runner(man_a, ctl, "method2")
+    assert simulate.chunk_runner(man_a, ctl, "method2") is first  # the same objects again
+    assert simulate.chunk_runner(man_b, ctl, "method2") is first  # equal objects
+    other = params.override(ctl, {"method2.kp": 3.0})
+    assert simulate.chunk_runner(man_a, other, "method2") is not first
+    assert simulate.chunk_runner(man_a, ctl, "method2") is first
+
+
+def test_a_runs_flags_are_made_from_its_outputs_when_read(man, ctl, exp):
+    res = experiments.run("step", "method1")
+    assert "saturated" not in vars(res)  # not made until read
+    y = res.outputs
+    assert np.array_equal(res.saturated, y[:, simulate.Y.offset("saturated")] > 0.5)
+    assert np.array_equal(res.rejected, y[:, simulate.Y["rejected"]] > 0.5)
+    assert np.array_equal(res.sensor_fault, y[:, simulate.Y.offset("sensor_fault")] > 0.5)
+    assert np.array_equal(res.hand_active, res.hand[:, 2] > 0)
+    assert res.saturated is res.saturated  # made once

@@ -251,6 +251,7 @@ def chunk_name(step: ca.Function) -> str:
 
 
 _COMPILED: dict = {}
+_LAST_RUNNER: tuple = (None, None)  # the key of the last chunk_runner call (its frozen parameter sets) and its runner
 
 
 def chunk_runner(
@@ -272,6 +273,10 @@ def chunk_runner(
     controller = get_controller(controller)
     plant_params = tuple(plant_params)
     key = (man, ctl, controller, compiled, payload, model_man, plant_params)
+    global _LAST_RUNNER
+    last_key, last = _LAST_RUNNER
+    if last_key is not None and all(a is b for a, b in zip(last_key, key, strict=True)):
+        return last  # the same (immutable) objects as the last call's: no need to hash them again
     if key not in _COMPILED:
         if compiled:  # the step and a plain loop over it (compile.loop_source): the same function as the mapaccum
             step = closed_loop_step(man, ctl, controller, payload, model_man, plant_params)
@@ -281,6 +286,7 @@ def chunk_runner(
         else:
             fn = closed_loop_chunk(man, ctl, controller, CHUNK, payload, model_man, plant_params)
         _COMPILED[key] = compile.BufferedCall(fn)
+    _LAST_RUNNER = (key, _COMPILED[key])
     return _COMPILED[key]
 
 
@@ -349,6 +355,9 @@ class Result:
     meta : dict
         What produced the run: ``controller``, ``gains`` (its parameter vector), ``mu`` (the
         model-error vector), ``experiment``, ``seed``, ``model_error``, ``period_s``, ``overrides``...
+
+    The flags (``saturated``, ``rejected``, ``sensor_fault``, ``hand_active``) are made from the run's
+    outputs when first read (a run whose flags no one reads does not pay for them).
     """
 
     t: np.ndarray
@@ -363,15 +372,32 @@ class Result:
     dp_cmd: np.ndarray
     p_ref: np.ndarray
     f_law: np.ndarray
-    saturated: np.ndarray
-    rejected: np.ndarray
-    sensor_fault: np.ndarray
     f_tip: np.ndarray
     hand: np.ndarray
-    hand_active: np.ndarray
     fault: np.ndarray
     events: tuple = ()
     meta: dict = field(default_factory=dict)
+    outputs: np.ndarray | None = field(default=None, repr=False, compare=False)  # the loop's (N, N_Y) outputs
+
+    @functools.cached_property
+    def saturated(self) -> np.ndarray:
+        """Whether a set point was clipped to the valve range, (N,) bool."""
+        return self.outputs[:, Y.offset("saturated")] > 0.5
+
+    @functools.cached_property
+    def rejected(self) -> np.ndarray:
+        """Whether joint 1's / joint 2's encoder reading was implausible and replaced, (N, 2) bool."""
+        return self.outputs[:, Y["rejected"]] > 0.5
+
+    @functools.cached_property
+    def sensor_fault(self) -> np.ndarray:
+        """Whether a joint's readings had been implausible too long, (N,) bool."""
+        return self.outputs[:, Y.offset("sensor_fault")] > 0.5
+
+    @functools.cached_property
+    def hand_active(self) -> np.ndarray:
+        """Whether the hand holds the tip, (N,) bool."""
+        return self.hand[:, 2] > 0
 
     @property
     def tip_error(self) -> np.ndarray:
@@ -396,15 +422,12 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta, finite: bool | Non
         dp_cmd=yb[:, Y["dp"]],
         p_ref=yb[:, Y["p_ref"]],
         f_law=yb[:, Y["law"]],
-        saturated=yb[:, Y.offset("saturated")] > 0.5,
-        rejected=yb[:, Y["rejected"]] > 0.5,
-        sensor_fault=yb[:, Y.offset("sensor_fault")] > 0.5,
         f_tip=yb[:, Y["f_tip"]],
         hand=ref.hand,
-        hand_active=ref.hand[:, 2] > 0,
         fault=faults,
         events=ref.events,
         meta={"controller": controller.name, "gains": gains.tolist(), "mu": mu.tolist(), **(meta or {})},
+        outputs=yb,
     )
     if finite:
         return res
