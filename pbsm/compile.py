@@ -95,8 +95,11 @@ def loop_source(step: ca.Function, n: int, name: str) -> str:
 
     After the loop it scans what it wrote (the chunk still in cache) and returns
     :data:`LOOP_NONFINITE` instead of 0 if an entry is not finite (all outputs written all the
-    same), so that the caller need not read the outputs again to know it; CasADi's own call
-    reports any non-zero status as a failed evaluation.
+    same), so that the caller need not read the outputs again to know it; there it differs from
+    the ``mapaccum``, which returns the NaN without a word: CasADi's own call reports any non-zero
+    status as a failed evaluation.  The check is IEEE arithmetic (``x - x``), which a compiler
+    told to assume finite maths folds away: check that the loop reports a NaN it is given before
+    relying on it (as :func:`pbsm.scenarios.simulate.chunk_runner` does).
     """
     n_in, n_out = step.n_in(), step.n_out()
     for i in range(n_in):

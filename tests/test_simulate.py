@@ -200,3 +200,49 @@ def test_a_runs_flags_are_made_from_its_outputs_when_read(man, ctl, exp):
     assert np.array_equal(res.sensor_fault, y[:, simulate.Y.offset("sensor_fault")] > 0.5)
     assert np.array_equal(res.hand_active, res.hand[:, 2] > 0)
     assert res.saturated is res.saturated  # made once
+
+
+def test_the_compiled_loop_is_trusted_with_finiteness_only_once_it_reported_a_nan(man, ctl, monkeypatch):
+    run = simulate.chunk_runner(man, ctl, "method2")
+    assert simulate._CHECKS_FINITE[id(run.fn)][1] is (run.fn.class_name() == "External")
+    # a loop that never reports (a compiler that folded its x - x away) is checked in NumPy instead
+    monkeypatch.setattr(simulate, "_reports_nonfinite", lambda fn: False)
+    monkeypatch.setattr(simulate, "_COMPILED", {})
+    monkeypatch.setattr(simulate, "_LAST_RUNNER", (None, None))
+    again = simulate.chunk_runner(man, ctl, "method2")
+    assert simulate._CHECKS_FINITE[id(again.fn)][1] is False
+    with pytest.raises(simulate.DivergenceError, match="not finite at t = "):
+        experiments.run("circle", "method1", overrides={"sampling.period_s": 0.1})
+
+
+def test_a_reference_x0_that_is_not_a_finite_plant_state_is_refused(man, ctl, exp):
+    import dataclasses
+
+    spec = CONTROLLERS["method2"]
+    gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
+    mu = ctl.model_error.vector(1.0)
+    ref = experiments.reference("circle", man, exp).head(50)
+    x0 = np.zeros(12)
+    x0[3] = np.nan
+    with pytest.raises(ValueError, match="reference x0 is not finite everywhere"):
+        simulate.simulate(man, ctl, spec, dataclasses.replace(ref, x0=x0), gains, mu)
+    with pytest.raises(ValueError, match=r"reference x0 has shape \(3,\); it must be \(12,\)"):
+        simulate.simulate(man, ctl, spec, dataclasses.replace(ref, x0=np.zeros(3)), gains, mu)
+
+
+def test_a_result_without_outputs_says_so_when_a_flag_is_read():
+    res = experiments.run("step", "method1")
+    bare = simulate.Result(
+        **{k: v for k, v in vars(res).items() if k in simulate.Result.__dataclass_fields__ and k != "outputs"}
+    )
+    with pytest.raises(ValueError, match="holds no loop outputs .* saturated"):
+        _ = bare.saturated
+
+
+def test_a_pickled_reference_is_packed_again(man, exp):
+    import pickle
+
+    ref = experiments.reference("push", man, exp)
+    back = pickle.loads(pickle.dumps(ref))
+    assert back.packed() is not None and np.array_equal(back.packed(), ref.packed())
+    assert back.events == ref.events and np.array_equal(back.hand, ref.hand)

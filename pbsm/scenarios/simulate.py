@@ -50,6 +50,7 @@ __all__ = [
     "nominal_faults",
     "initial_state_from",
     "chunk_runner",
+    "chunk_name",
     "simulate",
     "simulate_batch",
     "replay_tip",
@@ -251,6 +252,25 @@ def chunk_name(step: ca.Function) -> str:
 
 
 _COMPILED: dict = {}
+_CHECKS_FINITE: dict = {}  # id(chunk function) -> (the function, whether it reports a non-finite output itself)
+
+
+def _reports_nonfinite(fn: ca.Function) -> bool:
+    """Whether the compiled loop ``fn`` reports a NaN it was given (:data:`pbsm.compile.LOOP_NONFINITE`):
+    a compiler that assumes finite maths would fold its check away, and its runs are then checked
+    in NumPy instead."""
+    ins = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+    ins[0][:] = np.nan
+    outs = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
+    buf, evaluate = fn.buffer()
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    for i, a in enumerate(outs):
+        buf.set_res(i, memoryview(a))
+    evaluate()
+    return buf.ret() == compile.LOOP_NONFINITE
+
+
 _LAST_RUNNER: tuple = (None, None)  # the key of the last chunk_runner call (its frozen parameter sets) and its runner
 
 
@@ -286,6 +306,7 @@ def chunk_runner(
         else:
             fn = closed_loop_chunk(man, ctl, controller, CHUNK, payload, model_man, plant_params)
         _COMPILED[key] = compile.BufferedCall(fn)
+        _CHECKS_FINITE[id(fn)] = (fn, compiled and fn.class_name() == "External" and _reports_nonfinite(fn))
     _LAST_RUNNER = (key, _COMPILED[key])
     return _COMPILED[key]
 
@@ -379,20 +400,25 @@ class Result:
     meta: dict = field(default_factory=dict)
     outputs: np.ndarray | None = field(default=None, repr=False, compare=False)  # the loop's (N, N_Y) outputs
 
+    def _outputs_for(self, name: str) -> np.ndarray:
+        if self.outputs is None:
+            raise ValueError(f"this Result holds no loop outputs (outputs=None), which its {name} is read from")
+        return self.outputs
+
     @functools.cached_property
     def saturated(self) -> np.ndarray:
         """Whether a set point was clipped to the valve range, (N,) bool."""
-        return self.outputs[:, Y.offset("saturated")] > 0.5
+        return self._outputs_for("saturated")[:, Y.offset("saturated")] > 0.5
 
     @functools.cached_property
     def rejected(self) -> np.ndarray:
         """Whether joint 1's / joint 2's encoder reading was implausible and replaced, (N, 2) bool."""
-        return self.outputs[:, Y["rejected"]] > 0.5
+        return self._outputs_for("rejected")[:, Y["rejected"]] > 0.5
 
     @functools.cached_property
     def sensor_fault(self) -> np.ndarray:
         """Whether a joint's readings had been implausible too long, (N,) bool."""
-        return self.outputs[:, Y.offset("sensor_fault")] > 0.5
+        return self._outputs_for("sensor_fault")[:, Y.offset("sensor_fault")] > 0.5
 
     @functools.cached_property
     def hand_active(self) -> np.ndarray:
@@ -513,6 +539,12 @@ def _check_reference(ref: trajectories.Reference, packed: np.ndarray | None = No
         shape = np.shape(part)
         if shape != (n, width):
             raise ValueError(f"reference {name} has shape {shape}; it must be ({n}, {width}), a row per sample of t")
+    if ref.x0 is not None:
+        shape = np.shape(ref.x0)
+        if shape != (plant.N_STATES,):
+            raise ValueError(f"reference x0 has shape {shape}; it must be ({plant.N_STATES},), a plant state")
+        if not np.all(np.isfinite(ref.x0)):
+            raise ValueError("reference x0 is not finite everywhere; it must be")
     with np.errstate(invalid="ignore", over="ignore"):
         finite = packed is not None and bool(np.isfinite(packed.sum()))
     for name in widths:
@@ -566,8 +598,7 @@ def _iterate(
     set_arg(4, _flat(held_gains))
     set_arg(5, _flat(held_mu))
     per_sample_faults = fault_in.shape[0] == n_pad
-    # the compiled chunk is always chunk_runner's loop (its library named by its source's hash)
-    finite = True if fn.class_name() == "External" else None
+    finite = True if _CHECKS_FINITE.get(id(fn), (None, False))[1] else None  # chunk_runner's verdict
     if not per_sample_faults:
         set_arg(3, _flat(fault_in))
     for start in range(0, n_pad, CHUNK):

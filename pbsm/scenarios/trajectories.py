@@ -7,6 +7,7 @@ position and velocity, and the hand: a stiff spring-damper between the tip and a
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import ClassVar
@@ -26,8 +27,9 @@ class Reference:
     step, which starts early to let the arm settle).
 
     ``q_d``, ``dq_d``, ``r_d`` and ``dr_d`` given as ``(N, 2)`` arrays are copied into one block of a
-    sample a row (:meth:`packed`) and held as views of it: the closed loop reads that block as it is.
-    Changing them in place changes the reference; the arrays passed in are not held."""
+    sample a row (:meth:`packed`) and held as views of it, unless they already are views of one such
+    block (a :meth:`head`, or views of an ``(N, 8)`` array of your own, which is then held): the closed
+    loop reads that block as it is.  Changing them in place changes the reference."""
 
     t: np.ndarray  # (N,)
     q_d: np.ndarray  # (N, 2) rad
@@ -60,6 +62,10 @@ class Reference:
             block[:, 2 * i : 2 * i + 2] = a
             object.__setattr__(self, name, block[:, 2 * i : 2 * i + 2])
 
+    def __reduce__(self):
+        # rebuilt through the constructor, so that a copy (pickled for Dask, deep-copied) is packed too
+        return (type(self), tuple(getattr(self, f.name) for f in dataclasses.fields(self)))
+
     def __len__(self) -> int:
         return self.t.size
 
@@ -86,6 +92,7 @@ class Reference:
             if not (
                 isinstance(part, np.ndarray)
                 and part.base is base
+                and part.dtype == base.dtype
                 and part.shape == (n, 2)
                 and part.strides == (row, base.itemsize)
                 and part.__array_interface__["data"][0] == start + 2 * i * base.itemsize
