@@ -188,6 +188,7 @@ MODEL_FIGURES = {
 """The figures of the model alone, ``name -> make(man, ctl, exp)`` (the schematics of the proxy are added below)."""
 
 
+@style.figure_style()
 def gravity_delta_p_map(man: Manipulator, dp_params, exp: Experiments, n: int = 61):
     """Eq. (16) with ``tau = g(q)``: the Delta-p that holds the arm still, over the joint ranges."""
     j1, j2 = man.arm.joint1, man.arm.joint2

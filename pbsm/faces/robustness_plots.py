@@ -47,6 +47,7 @@ def largest_static_error(man: Manipulator, ctl: Controllers, q_path, mus, every:
     return np.array([np.abs(np.asarray(err(q.T, np.tile(mus[:, [b]], q.shape[0])))).max() for b in range(mus.shape[1])])
 
 
+@style.figure_style()
 def sweep_boxplots(sweeps: dict, names, experiment: str = "circle (10 s)"):
     """Rms tip error on ``experiment`` (log) and the step's peak tip speed over the sweep's runs, one
     box per controller in its colour.  ``sweeps``: controller -> record of
@@ -73,6 +74,7 @@ def sweep_boxplots(sweeps: dict, names, experiment: str = "circle (10 s)"):
     return fig
 
 
+@style.figure_style()
 def static_error_scatter(worst_error_bar, rms_mm, limit_bar: float, lost_mm: float, controller: str = "method2"):
     """Each run's rms tip error against its largest static Delta-p error, with the law's limit
     ``limit_bar`` and the rms error ``lost_mm`` above which the run has lost the circle."""
@@ -125,6 +127,7 @@ def _shade(ax, kind: str, res, man: Manipulator):
             ax.axvline(t0, color="0.5", lw=1.5, zorder=0)
 
 
+@style.figure_style()
 def fault_time_series(runs: dict, kinds, names, man: Manipulator, healthy: dict | None = None):
     """One panel per fault: the tip error of every controller (its colour), the fault's active period
     shaded; ``healthy`` (``(fault, controller) -> Result`` of
@@ -161,6 +164,7 @@ def fault_time_series(runs: dict, kinds, names, man: Manipulator, healthy: dict 
     return fig
 
 
+@style.figure_style()
 def peak_speed_bars(recs: dict, kinds, names, healthy_recs: dict | None = None):
     """Peak tip speed from each fault's onset, one bar per controller in its colour (log scale);
     ``healthy_recs`` (``(fault, controller) -> metrics`` of the healthy twins) marks the same reference
