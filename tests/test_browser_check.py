@@ -73,11 +73,17 @@ def test_notebooks_are_found_as_the_shell_glob_finds_them(tmp_path):
 
 def test_descendants_finds_grandchildren():
     parent = subprocess.Popen(["sh", "-c", "sleep 30 & wait"])
+
+    def sleeping():
+        # the child is seen between its fork and its exec too, as a copy of the shell: wait for the exec
+        found = browser_check.descendants(parent.pid)
+        return found if found and all(Path(f"/proc/{pid}/comm").read_text().strip() == "sleep" for pid in found) else []
+
     try:
         deadline = time.monotonic() + 5
-        while not (found := browser_check.descendants(parent.pid)) and time.monotonic() < deadline:
+        while not (found := sleeping()) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert found and all(Path(f"/proc/{pid}/comm").read_text().strip() == "sleep" for pid in found)
+        assert found, browser_check.descendants(parent.pid)
     finally:
         for pid in browser_check.descendants(parent.pid):
             os.kill(pid, 9)
