@@ -352,11 +352,13 @@ class BufferedCall:
     closed loop costs more than the computation.  Here the inputs are copied into fixed
     column-major arrays (a single column is repeated across a wider input) and the function writes
     its results in place; ``None`` for an input keeps what the previous call copied there.  The
-    returned arrays are overwritten by the next call.
+    returned arrays are overwritten by the next call.  ``checks_finite`` tells that ``fn`` returns
+    :data:`LOOP_NONFINITE` when an output it wrote is not finite (a :func:`loop_source` loop that
+    was seen to report a NaN), so that its caller need not check the outputs again.
     """
 
-    def __init__(self, fn: ca.Function):
-        self.fn = fn
+    def __init__(self, fn: ca.Function, checks_finite: bool = False):
+        self.fn, self.checks_finite = fn, bool(checks_finite)
         self._ins = [np.zeros(fn.size_in(i), order="F") for i in range(fn.n_in())]
         self._outs = [np.zeros(fn.size_out(i), order="F") for i in range(fn.n_out())]
         for i in range(fn.n_in()):

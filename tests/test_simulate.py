@@ -204,13 +204,13 @@ def test_a_runs_flags_are_made_from_its_outputs_when_read(man, ctl, exp):
 
 def test_the_compiled_loop_is_trusted_with_finiteness_only_once_it_reported_a_nan(man, ctl, monkeypatch):
     run = simulate.chunk_runner(man, ctl, "method2")
-    assert simulate._CHECKS_FINITE[id(run.fn)][1] is (run.fn.class_name() == "External")
+    assert run.checks_finite is (run.fn.class_name() == "External")
     # a loop that never reports (a compiler that folded its x - x away) is checked in NumPy instead
     monkeypatch.setattr(simulate, "_reports_nonfinite", lambda fn: False)
     monkeypatch.setattr(simulate, "_COMPILED", {})
     monkeypatch.setattr(simulate, "_LAST_RUNNER", (None, None))
     again = simulate.chunk_runner(man, ctl, "method2")
-    assert simulate._CHECKS_FINITE[id(again.fn)][1] is False
+    assert again.checks_finite is False
     with pytest.raises(simulate.DivergenceError, match="not finite at t = "):
         experiments.run("circle", "method1", overrides={"sampling.period_s": 0.1})
 

@@ -252,7 +252,6 @@ def chunk_name(step: ca.Function) -> str:
 
 
 _COMPILED: dict = {}
-_CHECKS_FINITE: dict = {}  # id(chunk function) -> (the function, whether it reports a non-finite output itself)
 
 
 def _reports_nonfinite(fn: ca.Function) -> bool:
@@ -305,8 +304,8 @@ def chunk_runner(
             fn = compile.compile_functions([], f"pbsm_loop_{controller.ident}{tag}", {name: (step, CHUNK)})[name]
         else:
             fn = closed_loop_chunk(man, ctl, controller, CHUNK, payload, model_man, plant_params)
-        _COMPILED[key] = compile.BufferedCall(fn)
-        _CHECKS_FINITE[id(fn)] = (fn, compiled and fn.class_name() == "External" and _reports_nonfinite(fn))
+        checks = compiled and fn.class_name() == "External" and _reports_nonfinite(fn)
+        _COMPILED[key] = compile.BufferedCall(fn, checks_finite=checks)
     _LAST_RUNNER = (key, _COMPILED[key])
     return _COMPILED[key]
 
@@ -501,11 +500,14 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
         refs = packed  # read as it is: a row a sample is what the loop reads
     else:
         refs = np.empty((n_pad, 8))
-        # each (n, 2) part written as one complex column: a strided copy of 16-byte items is about four
-        # times faster than NumPy's copy of pairs of doubles into every eighth and ninth place
-        pairs = refs.view(np.complex128)
-        for i, part in enumerate((ref.q_d, ref.dq_d, ref.r_d, ref.dr_d)):
-            pairs[:n, i] = np.ascontiguousarray(part, dtype=float).view(np.complex128)[:, 0]
+        if packed is not None:
+            refs[:n] = packed
+        else:
+            # each (n, 2) part written as one complex column: a strided copy of 16-byte items is about
+            # four times faster than NumPy's copy of pairs of doubles into every eighth and ninth place
+            pairs = refs.view(np.complex128)
+            for i, part in enumerate((ref.q_d, ref.dq_d, ref.r_d, ref.dr_d)):
+                pairs[:n, i] = np.ascontiguousarray(part, dtype=float).view(np.complex128)[:, 0]
         refs[n:] = refs[n - 1]
     hands = ref.hand if n == n_pad else np.zeros((n_pad, 4))
     if n != n_pad:
@@ -576,9 +578,9 @@ def _buffer(fn: ca.Function):
 
 
 def _iterate(
-    fn: ca.Function, refs, hands, fault_in, x0, gains, mu, out=None
+    run: compile.BufferedCall, refs, hands, fault_in, x0, gains, mu, out=None
 ) -> tuple[np.ndarray, np.ndarray, bool | None]:
-    """One run: the chunk function ``fn`` over the inputs of :func:`_sample_inputs`.
+    """One run: the chunk function of ``run`` (:func:`chunk_runner`) over the inputs of :func:`_sample_inputs`.
 
     Every chunk reads its inputs from the run's arrays and writes its states and outputs straight
     into the run's result arrays (CasADi's buffer interface pointed at their slices: no copies).
@@ -586,6 +588,7 @@ def _iterate(
     padded length (into ``out``, if given), and whether they are all finite: the compiled loop
     checks what it wrote (:func:`pbsm.compile.loop_source`); ``None`` from the VM's, which does not.
     """
+    fn = run.fn
     n_pad = hands.shape[0]
     states, y = out if out is not None else (np.empty((n_pad + 1, x0.size)), np.empty((n_pad, fn.size1_out(1))))
     states[0] = x0
@@ -598,7 +601,7 @@ def _iterate(
     set_arg(4, _flat(held_gains))
     set_arg(5, _flat(held_mu))
     per_sample_faults = fault_in.shape[0] == n_pad
-    finite = True if _CHECKS_FINITE.get(id(fn), (None, False))[1] else None  # chunk_runner's verdict
+    finite = True if run.checks_finite else None
     if not per_sample_faults:
         set_arg(3, _flat(fault_in))
     for start in range(0, n_pad, CHUNK):
@@ -624,7 +627,7 @@ def _run(run, man, ctl, controller, ref, gains, mus, meta) -> list[Result]:
     refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n + (-n) % CHUNK)
     out = []
     for b in range(mus.shape[1]):
-        states, y, finite = _iterate(run.fn, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
+        states, y, finite = _iterate(run, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
         out.append(_result(controller, ref, states[:n], y[:n], gains, mus[:, b], faults, meta, finite))
     return out
 
@@ -713,11 +716,11 @@ def simulate_batch(
         raise ValueError(f"threads {threads!r} is not allowed; it must be a positive integer")
     if reduce is not None and not callable(reduce):
         raise ValueError(f"reduce {reduce!r} is not allowed; it must be a function of a Result, or None")
-    fn = chunk_runner(man, ctl, controller, True, _has_payload(ref), model_man).fn
+    run = chunk_runner(man, ctl, controller, True, _has_payload(ref), model_man)
     n = len(ref)
     n_pad = n + (-n) % CHUNK
     refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n_pad)
-    shape_x, shape_y = (n_pad + 1, x0.size), (n_pad, fn.size1_out(1))
+    shape_x, shape_y = (n_pad + 1, x0.size), (n_pad, run.fn.size1_out(1))
     if reduce is None:
         # one block for all the runs: large enough for transparent huge pages, so that writing the
         # results costs a page fault per 2 MB rather than per 4 kB
@@ -727,10 +730,10 @@ def simulate_batch(
     def one(b: int):
         mu = np.ascontiguousarray(mus[:, b])
         if reduce is None:
-            states, y, finite = _iterate(fn, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
+            states, y, finite = _iterate(run, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
             return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, finite)
         with _run_arrays(shape_x, shape_y) as out:
-            states, y, finite = _iterate(fn, refs, hands, fault_in, x0, gains, mu, out)
+            states, y, finite = _iterate(run, refs, hands, fault_in, x0, gains, mu, out)
             kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, finite))
             where = _sharing(kept, out)
         if where is not None:

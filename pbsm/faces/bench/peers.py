@@ -164,8 +164,8 @@ def c_loop_run(case: Case, n: int, exe: Path, record: bool = False, repeat: int 
         faults = simulate.nominal_faults(case.man, n).T
         steps = np.vstack([case.refs[:, :n], case.ref.hand[:n].T, faults]).T
         case.c_inputs[n] = np.concatenate([head, steps.ravel()]).astype(np.float64).tobytes()
-    mode = ("record" if keep else "store") if record else "last"
-    args = [str(exe), "/dev/stdin", "/dev/stdout", *([mode] if record else []), str(repeat)]
+    mode = [("record" if keep else "store")] if record else []  # none: the last state only
+    args = [str(exe), "/dev/stdin", "/dev/stdout", *mode, str(repeat)]
     data = np.frombuffer(subprocess.run(args, input=case.c_inputs[n], capture_output=True, check=True).stdout)
     nx = case.xc0.size
     final, walls = data[:nx].copy(), data[nx + 1 : nx + 1 + int(data[nx])]
