@@ -11,12 +11,15 @@ virtual machine.  Each case gives one warning line per process.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import hashlib
+import operator
 import os
 import shutil
 import stat
 import subprocess
 import tempfile
+import threading
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -33,14 +36,20 @@ __all__ = [
     "c_compiler",
     "generate_source",
     "LOOP_NONFINITE",
+    "LOOP_INPUT_NONFINITE",
     "loop_source",
+    "nonfinite_constants_stay_inside",
     "compile_functions",
+    "compile_loop",
+    "LoopSteps",
     "BufferedCall",
 ]
 
 # -fno-semantic-interposition and -std=gnu89 (CasADi's pre-C99 branch: fmax/fmin as comparisons) let the
 # helpers inline instead of going through the PLT; -fno-math-errno an inline sqrt.  No -march=native:
-# a cached library may be shared across machines.  Results are bit-identical to -O2 -std=c99.
+# a cached library may be shared across machines.  Results are bit-identical to -O2 -std=c99.  Nothing
+# that assumes finite maths or drops the floating-point flags (-ffast-math, -ffinite-math-only,
+# -fno-trapping-math): the compiled loop relies on both to know its outputs are finite (loop_source).
 CFLAGS = ("-O3", "-fPIC", "-shared", "-std=gnu89", "-fno-semantic-interposition", "-fno-math-errno")
 _warned: set[str] = set()
 _temp_cache: Path | None = None
@@ -80,6 +89,43 @@ def generate_source(functions: Sequence[ca.Function], libname: str) -> tuple[str
 
 LOOP_NONFINITE = 2
 """The status a compiled loop (:func:`loop_source`) returns when an output it wrote is not finite."""
+LOOP_INPUT_NONFINITE = 3
+"""The status of a compiled loop's run of any length (:class:`LoopSteps`) whose outputs are all finite
+but an input it reads column by column is not (say a reference that holds a NaN the step ignores; a
+held input, such as an infinite limit, does not count)."""
+
+
+_CONSUME_NONFINITE = frozenset({ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_NOT, ca.OP_AND, ca.OP_OR})
+"""Operations whose result is finite (0 or 1) whatever their operands: they may read an infinite constant."""
+
+
+def nonfinite_constants_stay_inside(step: ca.Function) -> bool:
+    """Whether no non-finite constant of ``step`` can reach an output: every value it holds is read only by
+    comparisons and logical operations (an infinite limit tested with ``x < inf``).  False for a
+    function that is not an SX function (nothing to read its instructions from).
+
+    The compiled loop (:func:`loop_source`) relies on it: an infinite constant carried into a result
+    raises no floating-point flag, so a step that may do so has its outputs scanned after every run.
+    """
+    if not step.is_a("SXFunction"):
+        return False
+    n = step.n_instructions()
+    consts = [k for k in range(n) if step.instruction_id(k) == ca.OP_CONST]
+    if all(np.isfinite(step.instruction_constant(k)) for k in consts):
+        return True
+    held: set[int] = set()  # work entries that hold a non-finite constant now (entries are reused)
+    for k in range(n):
+        op, out = step.instruction_id(k), step.instruction_output(k)
+        if op == ca.OP_OUTPUT:
+            if step.instruction_input(k)[0] in held:
+                return False
+            continue
+        if op != ca.OP_INPUT and op not in _CONSUME_NONFINITE and held.intersection(step.instruction_input(k)):
+            return False
+        held.difference_update(out)
+        if op == ca.OP_CONST and not np.isfinite(step.instruction_constant(k)):
+            held.update(out)
+    return True
 
 
 def loop_source(step: ca.Function, n: int, name: str) -> str:
@@ -93,13 +139,24 @@ def loop_source(step: ca.Function, n: int, name: str) -> str:
     convention and the metadata functions are those of CasADi's generated code, so ``ca.external``
     loads it; a missing (NULL) input reads zeros and a missing output is not written, as there.
 
-    After the loop it scans what it wrote (the chunk still in cache) and returns
-    :data:`LOOP_NONFINITE` instead of 0 if an entry is not finite (all outputs written all the
-    same), so that the caller need not read the outputs again to know it; there it differs from
-    the ``mapaccum``, which returns the NaN without a word: CasADi's own call reports any non-zero
-    status as a failed evaluation.  The check is IEEE arithmetic (``x - x``), which a compiler
-    told to assume finite maths folds away: check that the loop reports a NaN it is given before
-    relying on it (as :func:`pbsm.scenarios.simulate.chunk_runner` does).
+    ``name`` returns :data:`LOOP_NONFINITE` instead of 0 if an output it wrote is not finite (all
+    outputs written all the same), so that its caller need not read the outputs again to know it;
+    there it differs from the ``mapaccum``, which returns the NaN without a word: CasADi's own call
+    reports any non-zero status as a failed evaluation.  It knows without reading them: IEEE
+    arithmetic raises a flag (overflow, division by zero, invalid) whenever an operation on finite
+    numbers gives a result that is not finite, so the loop checks that its inputs are finite as it
+    reads them, and clears the flags before it starts and tests them after (the caller's flags
+    are restored before it returns).  Only a non-finite input, a raised flag (which a finite result
+    may also raise, say a discarded branch) or a step whose non-finite constants may reach its
+    outputs (:func:`nonfinite_constants_stay_inside`) leads it to scan what it wrote.  A compiler
+    told to assume finite maths or to ignore the flags breaks this: check that the loop reports what
+    it should before relying on it (as :func:`pbsm.scenarios.simulate.chunk_runner` does).
+
+    The same library exports ``{name}_steps(n, held, arg, res, iw, w, mem)``: the same loop over
+    ``n`` calls for any ``n`` (the outputs and the inputs given ``n`` columns), where bit ``i`` of
+    ``held`` makes input ``i`` (``i >= 1``) one column that every call reads (:class:`LoopSteps`);
+    it returns :data:`LOOP_INPUT_NONFINITE` when all its outputs are finite but an input read
+    column by column is not.
     """
     n_in, n_out = step.n_in(), step.n_out()
     for i in range(n_in):
@@ -118,39 +175,72 @@ def loop_source(step: ca.Function, n: int, name: str) -> str:
     names_in = "".join(f'    case {i}: return "{step.name_in(i)}";\n' for i in range(n_in))
     names_out = "".join(f'    case {i}: return "{step.name_out(i)}";\n' for i in range(n_out))
     st, ints = step.name(), lambda v: ", ".join(map(str, v))
+    # the inputs' finiteness as they are read: x - x is 0 for a finite x and NaN otherwise, summed
+    # into one accumulator per entry (independent sums, which vectorise and keep out of the step's way)
+    read = "".join(
+        f"    if (stride[{i}] && a[{i}]) for (j = 0; j < {size}; j++) acc[j] += a[{i}][j] - a[{i}][j];\n"
+        for i, size in enumerate(size_in)
+        if i > 0
+    )
+    scan = 0 if nonfinite_constants_stay_inside(step) else 1
     return f"""
 /* {name}: {n} calls of {st}, the state fed back from its first output (pbsm.compile.loop_source) */
+#include <fenv.h>
 static const casadi_int {name}_sp_in[{n_in}][3] = {{{sp_in}}};
 static const casadi_int {name}_sp_out[{n_out}][3] = {{{sp_out}}};
-CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+static int {name}_finite(const casadi_real* o, casadi_int m) {{
+  /* four sums of x - x (which vectorise, where an OR of comparisons did not): 0 exactly if all are finite */
+  casadi_real d[4] = {{0, 0, 0, 0}};
+  casadi_int k;
+  for (k = 0; k + 4 <= m; k += 4) {{
+    d[0] += o[k] - o[k];
+    d[1] += o[k + 1] - o[k + 1];
+    d[2] += o[k + 2] - o[k + 2];
+    d[3] += o[k + 3] - o[k + 3];
+  }}
+  for (; k < m; k++) d[0] += o[k] - o[k];
+  return d[0] + d[1] + d[2] + d[3] == 0;
+}}
+CASADI_SYMBOL_EXPORT int {name}_steps(casadi_int n, casadi_int held, const casadi_real** arg, casadi_real** res,
+                                      casadi_int* iw, casadi_real* w, int mem) {{
   static const casadi_int size_in[{n_in}] = {{{ints(size_in)}}}, size_out[{n_out}] = {{{ints(size_out)}}};
+  static const int scan = {scan};  /* 1: a non-finite constant of the step may reach an output unflagged */
   const casadi_real* a[{max(n_in, step.sz_arg())}];
   casadi_real* r[{max(n_out, step.sz_res())}];
-  casadi_real state[2][{nx}];
-  casadi_int k, i;
-  for (k = 0; k < {n}; k++) {{
+  casadi_real state[2][{nx}], acc[{max(size_in)}];
+  casadi_int k, i, j, stride[{n_in}];
+  int once = 1, per_call, flagged, status = 0;
+  fexcept_t saved;
+  fegetexceptflag(&saved, FE_ALL_EXCEPT);  /* the caller's flags, given back on every return */
+  for (j = 0; j < {max(size_in)}; j++) acc[j] = 0;
+  for (i = 0; i < {n_in}; i++) {{
+    stride[i] = i > 0 && held >> i & 1 ? 0 : size_in[i];
+    if ((i == 0 || !stride[i]) && arg[i]) once &= {name}_finite(arg[i], size_in[i]);  /* read once */
+  }}
+  feclearexcept(FE_ALL_EXCEPT);
+  for (k = 0; k < n; k++) {{
     a[0] = k == 0 ? arg[0] : r[0];
-    for (i = 1; i < {n_in}; i++) a[i] = arg[i] ? arg[i] + k * size_in[i] : 0;
-    r[0] = res[0] ? res[0] + k * size_out[0] : state[k % 2];
+    for (i = 1; i < {n_in}; i++) a[i] = arg[i] ? arg[i] + k * stride[i] : 0;
+{read}    r[0] = res[0] ? res[0] + k * size_out[0] : state[k % 2];
     for (i = 1; i < {n_out}; i++) r[i] = res[i] ? res[i] + k * size_out[i] : 0;
-    if ({st}(a, r, iw, w, mem)) return 1;
-  }}
-  for (i = 0; i < {n_out}; i++) {{
-    /* x - x is 0 for a finite x and NaN otherwise; four sums of them (which vectorise, where an
-       OR of comparisons did not) are 0 exactly if all are finite */
-    const casadi_real* o = res[i];
-    casadi_int m = o ? {n} * size_out[i] : 0;
-    casadi_real d[4] = {{0, 0, 0, 0}};
-    for (k = 0; k + 4 <= m; k += 4) {{
-      d[0] += o[k] - o[k];
-      d[1] += o[k + 1] - o[k + 1];
-      d[2] += o[k + 2] - o[k + 2];
-      d[3] += o[k + 3] - o[k + 3];
+    if ({st}(a, r, iw, w, mem)) {{
+      status = 1;
+      break;
     }}
-    for (; k < m; k++) d[0] += o[k] - o[k];
-    if (d[0] + d[1] + d[2] + d[3] != 0) return {LOOP_NONFINITE};
   }}
-  return 0;
+  flagged = fetestexcept(FE_OVERFLOW | FE_DIVBYZERO | FE_INVALID);
+  per_call = {name}_finite(acc, {max(size_in)});
+  if (status == 0 && (scan || flagged || !once || !per_call)) {{  /* else finite inputs, no flag: finite outputs */
+    for (i = 0; i < {n_out} && status == 0; i++)
+      if (res[i] && !{name}_finite(res[i], n * size_out[i])) status = {LOOP_NONFINITE};
+    if (status == 0 && !per_call) status = {LOOP_INPUT_NONFINITE};
+  }}
+  fesetexceptflag(&saved, FE_ALL_EXCEPT);
+  return status;
+}}
+CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  int status = {name}_steps({n}, 0, arg, res, iw, w, mem);
+  return status == {LOOP_INPUT_NONFINITE} ? 0 : status;  /* here only the outputs count */
 }}
 CASADI_SYMBOL_EXPORT int {name}_checkout(void) {{ return {st}_checkout(); }}
 CASADI_SYMBOL_EXPORT void {name}_release(int mem) {{ {st}_release(mem); }}
@@ -305,10 +395,28 @@ def compile_functions(
     An unusable cache folder gives a temporary one; without a working C compiler the functions are
     returned as they are (VM).  Either case gives one :class:`CompileWarning` per process.
     """
+    return _load(functions, libname, loops)[0]
+
+
+def compile_loop(step: ca.Function, n: int, name: str, libname: str) -> tuple[ca.Function, LoopSteps | None]:
+    """The loop ``name`` of ``n`` calls of ``step`` (:func:`compile_functions` with ``loops={name: (step,
+    n)}``) and its entry for runs of any length (:class:`LoopSteps`; ``None`` in the VM)."""
+    fns, lib = _load([], libname, {name: (step, n)})
+    if lib is None:
+        return fns[name], None
+    try:
+        return fns[name], LoopSteps(lib, fns[name])
+    except OSError as err:  # loaded by CasADi but not by ctypes: the loop of n calls still runs
+        _warn_once("steps", f"{lib} cannot be opened for runs of any length ({err}): running {name} by chunks")
+        return fns[name], None
+
+
+def _load(functions, libname, loops) -> tuple[dict[str, ca.Function], Path | None]:
+    """The functions by name (:func:`compile_functions`) and the library they were loaded from (None: VM)."""
     loops = dict(loops or {})
     cc = c_compiler()
     if cc is None:
-        return _vm(functions, loops, "no C compiler found")
+        return _vm(functions, loops, "no C compiler found"), None
     steps = list({id(step): step for step, _ in loops.values() if all(step is not fn for fn in functions)}.values())
     source, _ = generate_source([*functions, *steps], libname)
     source += "".join(loop_source(step, n, name) for name, (step, n) in loops.items())
@@ -316,7 +424,7 @@ def compile_functions(
     digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
     folder = _usable_cache()
     if folder is None:
-        return _vm(functions, loops, "no build cache can be created")
+        return _vm(functions, loops, "no build cache can be created"), None
     atomic.remove_orphans(folder)
     lib = folder / f"{libname}-{digest}.so"
     if not _verified(lib):
@@ -325,7 +433,8 @@ def compile_functions(
         except OSError as err:  # a cache that looked writable is not (read-only mount, full disk)
             temp = _fallback_cache()
             if temp is None or temp == folder:
-                return _vm(functions, loops, f"the build cache {folder} cannot be written ({err.strerror or err})")
+                why = f"the build cache {folder} cannot be written ({err.strerror or err})"
+                return _vm(functions, loops, why), None
             _warn_once(
                 "cache",
                 f"the build cache {folder} cannot be written ({err.strerror or err}): "
@@ -337,12 +446,87 @@ def compile_functions(
             except OSError as err2:
                 failure = f"the temporary cache {temp} cannot be written ({err2.strerror or err2})"
         if failure is not None:
-            return _vm(functions, loops, failure)
+            return _vm(functions, loops, failure), None
     try:
-        return {name: ca.external(name, str(lib)) for name in [*(fn.name() for fn in functions), *loops]}
+        return {name: ca.external(name, str(lib)) for name in [*(fn.name() for fn in functions), *loops]}, lib
     except RuntimeError as err:
         first = next((ln for ln in str(err).splitlines() if ln.strip()), "")
-        return _vm(functions, loops, f"{lib} cannot be loaded ({first.strip()[:200]})")
+        return _vm(functions, loops, f"{lib} cannot be loaded ({first.strip()[:200]})"), None
+
+
+class LoopSteps:
+    """A compiled loop (:func:`loop_source`) over a run of any length: ``{name}_steps``, called through ctypes.
+
+    ``steps(n, args, res, held)`` runs ``n`` calls of the step in one call from Python: ``args`` and
+    ``res`` are the loop's inputs and outputs as C-contiguous float64 arrays (or ``None``: zeros read,
+    nothing written), a call's column a row (input 0, the initial state, one row; an input whose
+    index is in ``held``, one row that every call reads; every other input and every output at least
+    ``n`` rows).  Returns 0, :data:`LOOP_NONFINITE` if an output is not finite, or
+    :data:`LOOP_INPUT_NONFINITE` if the outputs are but an input read row by row is not; a failed
+    step raises.
+    Sizes are checked before the call (the C code trusts them).  The call releases the GIL; each
+    thread has its own work memory, so threads may run it side by side.
+    """
+
+    def __init__(self, lib: Path, fn: ca.Function):
+        cdll = ctypes.CDLL(str(lib))  # the library ca.external loaded: the same code, already mapped
+        self.name = fn.name()
+        self._run = cdll[f"{self.name}_steps"]
+        self._run.restype = ctypes.c_int
+        self._run.argtypes = [ctypes.c_longlong, ctypes.c_longlong, *[ctypes.c_void_p] * 4, ctypes.c_int]
+        self._checkout, self._release = cdll[f"{self.name}_checkout"], cdll[f"{self.name}_release"]
+        self._checkout.restype, self._release.argtypes = ctypes.c_int, [ctypes.c_int]
+        self.size_in = tuple(fn.size1_in(i) for i in range(fn.n_in()))
+        self.size_out = tuple(fn.size1_out(i) for i in range(fn.n_out()))
+        self._work = (fn.sz_iw(), fn.sz_w())
+        self._local = threading.local()
+
+    def _pointer(self, a, rows: int, width: int, what: str, writable: bool = False) -> int | None:
+        if a is None:
+            return None
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+            raise ValueError(f"{self.name}: {what} must be a C-contiguous float64 array")
+        if a.size < rows * width or (a.ndim > 1 and a.shape[-1] != width):
+            raise ValueError(f"{self.name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
+        if writable and not a.flags.writeable:
+            raise ValueError(f"{self.name}: {what} is read-only; the loop writes it")
+        return a.ctypes.data
+
+    def __call__(self, n: int, args: Sequence, res: Sequence, held: Sequence[int] = ()) -> int:
+        try:
+            steps = operator.index(n)
+        except TypeError:
+            steps = 0
+        if steps < 1:
+            raise ValueError(f"{self.name}: {n!r} steps; it takes a positive whole number")
+        n = steps
+        if len(args) != len(self.size_in) or len(res) != len(self.size_out):
+            raise ValueError(f"{self.name} takes {len(self.size_in)} inputs and {len(self.size_out)} outputs")
+        held_bits = 0
+        for i in held:
+            if not 1 <= i < len(self.size_in):
+                raise ValueError(f"{self.name}: held input {i}; only inputs 1 to {len(self.size_in) - 1} can be")
+            held_bits |= 1 << i
+        arg = (ctypes.c_void_p * len(args))(
+            *(
+                self._pointer(a, 1 if i == 0 or i in held else n, self.size_in[i], f"input {i}")
+                for i, a in enumerate(args)
+            )
+        )
+        out = (ctypes.c_void_p * len(res))(
+            *(self._pointer(a, n, self.size_out[i], f"output {i}", True) for i, a in enumerate(res))
+        )
+        work = self._local.__dict__.get("work")
+        if work is None:
+            work = self._local.work = (np.zeros(self._work[0] + 1, dtype=np.int64), np.zeros(self._work[1] + 1))
+        mem = self._checkout()
+        try:
+            status = self._run(n, held_bits, arg, out, work[0].ctypes.data, work[1].ctypes.data, mem)
+        finally:
+            self._release(mem)
+        if status not in (0, LOOP_NONFINITE, LOOP_INPUT_NONFINITE):
+            raise RuntimeError(f"evaluating {self.name} failed (status {status})")
+        return status
 
 
 class BufferedCall:
@@ -352,13 +536,11 @@ class BufferedCall:
     closed loop costs more than the computation.  Here the inputs are copied into fixed
     column-major arrays (a single column is repeated across a wider input) and the function writes
     its results in place; ``None`` for an input keeps what the previous call copied there.  The
-    returned arrays are overwritten by the next call.  ``checks_finite`` tells that ``fn`` returns
-    :data:`LOOP_NONFINITE` when an output it wrote is not finite (a :func:`loop_source` loop that
-    was seen to report a NaN), so that its caller need not check the outputs again.
+    returned arrays are overwritten by the next call.
     """
 
-    def __init__(self, fn: ca.Function, checks_finite: bool = False):
-        self.fn, self.checks_finite = fn, bool(checks_finite)
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
         self._ins = [np.zeros(fn.size_in(i), order="F") for i in range(fn.n_in())]
         self._outs = [np.zeros(fn.size_out(i), order="F") for i in range(fn.n_out())]
         for i in range(fn.n_in()):

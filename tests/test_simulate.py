@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from pbsm import compile
 from pbsm.control import controllers
 from pbsm.control.controllers import CONTROLLERS
 from pbsm.physics import actuation, arm
@@ -98,12 +99,13 @@ def test_simulate_checks_sizes(man, ctl, exp):
         simulate.simulate(man, ctl, CONTROLLERS["method2"], ref, [1.0], np.zeros(9))
 
 
-def test_a_bad_reference_is_one_line_naming_the_part(man, ctl, exp):
+@pytest.mark.parametrize("name", ["method2", "pid-joint"])  # a PID's infinite limit: its runs are scanned
+def test_a_bad_reference_is_one_line_naming_the_part(man, ctl, exp, name):
     import dataclasses
 
     from pbsm.control import controllers
 
-    spec = controllers.CONTROLLERS["method2"]
+    spec = controllers.CONTROLLERS[name]
     gains = controllers.controller_gains(spec, ctl, man.sampling.period_s)
     mu = ctl.model_error.vector(1.0)
     ref = experiments.reference("circle", man, exp).head(50)
@@ -114,6 +116,10 @@ def test_a_bad_reference_is_one_line_naming_the_part(man, ctl, exp):
     nan[7, 1] = np.nan
     with pytest.raises(ValueError, match="reference q_d is not finite"):
         simulate.simulate_batch(man, ctl, spec, dataclasses.replace(ref, q_d=nan), gains, np.c_[mu, mu])
+    hand = ref.hand.copy()
+    hand[-1, 3] = np.inf
+    with pytest.raises(ValueError, match="reference hand is not finite"):
+        simulate.simulate(man, ctl, spec, dataclasses.replace(ref, hand=hand), gains, mu)
     with pytest.raises(ValueError, match="the reference has no samples"):
         simulate.simulate(man, ctl, spec, ref.head(0), gains, mu)
 
@@ -130,9 +136,10 @@ def test_a_diverging_run_is_named_alike_by_the_compiled_loop_and_the_vm():
     assert messages[0] == messages[1] and "not finite at t = " in messages[0]
 
 
-def test_a_run_found_non_finite_only_in_its_padding_is_a_result(man, ctl, exp):
-    """The compiled loop checks whole chunks, the padding after the run's last sample included;
-    a run whose own samples are all finite is returned all the same."""
+def test_a_run_reported_non_finite_is_checked_on_its_own_samples(man, ctl, exp):
+    """A loop's report that an output is not finite is checked on the run's own samples (a chunk's
+    padding after the last one is not part of the run): a run whose samples are all finite is
+    returned all the same."""
     ref = experiments.reference("circle", man, exp).head(300)
     spec = CONTROLLERS["method2"]
     gains = np.array(controllers.controller_gains(spec, ctl, man.sampling.period_s))
@@ -140,11 +147,11 @@ def test_a_run_found_non_finite_only_in_its_padding_is_a_result(man, ctl, exp):
     res = simulate.simulate(man, ctl, spec, ref, gains, mu)
     st = np.column_stack([res.q, res.dq, res.p, np.zeros((len(ref), simulate.N_XC + 4))])
     y = np.zeros((len(ref), simulate.N_Y))
-    again = simulate._result(spec, ref, st, y, gains, mu, res.fault, None, finite=False)
+    again = simulate._result(spec, ref, st, y, gains, mu, res.fault, None, status=compile.LOOP_NONFINITE)
     assert again.q is not None and np.array_equal(again.q, res.q)
     st[17, 3] = np.nan
     with pytest.raises(simulate.DivergenceError, match="joint speed dq 2 is not finite at t = 0.017 s"):
-        simulate._result(spec, ref, st, y, gains, mu, res.fault, None, finite=False)
+        simulate._result(spec, ref, st, y, gains, mu, res.fault, None, status=compile.LOOP_NONFINITE)
 
 
 def test_a_reference_holds_its_parts_in_the_block_a_run_reads(man, ctl, exp):
@@ -204,7 +211,7 @@ def test_a_runs_flags_are_made_from_its_outputs_when_read(man, ctl, exp):
 
 def test_the_compiled_loop_is_trusted_with_finiteness_only_once_it_reported_a_nan(man, ctl, monkeypatch):
     run = simulate.chunk_runner(man, ctl, "method2")
-    assert run.checks_finite is (run.fn.class_name() == "External")
+    assert run.checks_finite is (run.steps is not None)
     # a loop that never reports (a compiler that folded its x - x away) is checked in NumPy instead
     monkeypatch.setattr(simulate, "_reports_nonfinite", lambda fn: False)
     monkeypatch.setattr(simulate, "_COMPILED", {})

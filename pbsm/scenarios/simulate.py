@@ -5,10 +5,11 @@ Every controller period ``T``: the encoder quantises the joint angles; the contr
 plausibility, differences and low-pass filters them into velocities, computes its Delta-p commands from
 the reference and its own model, and sends ``p_m +/- Delta-p`` (clipped to the valve range) to the
 regulators; the plant, with the hand's force on the tip, is integrated over ``T`` by RK4 with the set
-points held.  The step is iterated over chunks of :data:`CHUNK` samples (compiled: a plain C loop over
-the generated step, :func:`pbsm.compile.loop_source`; in the virtual machine: ``mapaccum``, the same
-function), compiled once per controller and pair of parameter sets (keyed by the controller itself;
-the library by the hash of its C source), so an experiment of any length costs a few calls.
+points held.  Compiled, a plain C loop over the generated step (:func:`pbsm.compile.loop_source`) runs
+a whole experiment in one call; in the virtual machine the step is iterated over chunks of
+:data:`CHUNK` samples (``mapaccum``, the same function, as is the compiled loop of one chunk).  Both
+are built once per controller and pair of parameter sets (keyed by the controller itself; the
+library by the hash of its C source).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ __all__ = [
     "nominal_faults",
     "initial_state_from",
     "chunk_runner",
+    "ChunkRunner",
     "chunk_name",
     "simulate",
     "simulate_batch",
@@ -254,20 +256,37 @@ def chunk_name(step: ca.Function) -> str:
 _COMPILED: dict = {}
 
 
-def _reports_nonfinite(fn: ca.Function) -> bool:
-    """Whether the compiled loop ``fn`` reports a NaN it was given (:data:`pbsm.compile.LOOP_NONFINITE`):
-    a compiler that assumes finite maths would fold its check away, and its runs are then checked
-    in NumPy instead."""
-    ins = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-    ins[0][:] = np.nan
-    outs = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
-    buf, evaluate = fn.buffer()
-    for i, a in enumerate(ins):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate(outs):
-        buf.set_res(i, memoryview(a))
-    evaluate()
-    return buf.ret() == compile.LOOP_NONFINITE
+@dataclass(frozen=True)
+class ChunkRunner:
+    """The closed loop ready to run (:func:`chunk_runner`): ``fn``, the chunk of :data:`CHUNK` periods
+    (the compiled loop, or the VM's ``mapaccum``), and ``steps``, the compiled loop over a run of any
+    length in one call (:class:`pbsm.compile.LoopSteps`; ``None`` in the VM).  ``checks_finite``: the
+    compiled loop was seen to report outputs that are not finite (:func:`_reports_nonfinite`), so that
+    its runs' finiteness need not be checked again, nor their inputs' beforehand (it checks them)."""
+
+    fn: ca.Function
+    steps: compile.LoopSteps | None = None
+    checks_finite: bool = False
+
+
+def _reports_nonfinite(steps: compile.LoopSteps) -> bool:
+    """Whether the compiled loop's status is right on three probes: a NaN initial state (its check of
+    what it reads once), a NaN in the first call's reference (its check of what it reads call by call)
+    and a finite state so large that the step overflows (the IEEE flags it relies on for what it
+    computes); the first and the last must make outputs that are not finite.  A compiler that assumes
+    finite maths or ignores the flags would break one; the loop's runs are then checked in NumPy."""
+    n = 2
+    for value, where in ((np.nan, 0), (np.nan, 1), (1e300, 0)):
+        args = [np.zeros((1 if i == 0 else n, size)) for i, size in enumerate(steps.size_in)]
+        args[where][0] = value
+        res = [np.empty((n, size)) for size in steps.size_out]
+        status = steps(n, args, res)
+        finite = all(np.all(np.isfinite(r)) for r in res)
+        if where == 0 and finite:
+            return False  # the probe did not probe
+        if status != (compile.LOOP_INPUT_NONFINITE if finite else compile.LOOP_NONFINITE):
+            return False
+    return True
 
 
 _LAST_RUNNER: tuple = (None, None)  # the key of the last chunk_runner call (its frozen parameter sets) and its runner
@@ -281,8 +300,8 @@ def chunk_runner(
     payload: bool = False,
     model_man: Manipulator | None = None,
     plant_params: tuple[str, ...] = (),
-) -> compile.BufferedCall:
-    """The closed-loop chunk, compiled (or in the VM), ready to be called on NumPy arrays; cached.
+) -> ChunkRunner:
+    """The closed loop, compiled (or in the VM), ready to be run on NumPy arrays; cached.
 
     The cache is keyed by everything the function is built from: both parameter sets, the
     controller itself (its build function, declared sizes and defaults), the payload option, the
@@ -301,11 +320,12 @@ def chunk_runner(
             step = closed_loop_step(man, ctl, controller, payload, model_man, plant_params)
             name = chunk_name(step)
             tag = ("_payload" if payload else "") + ("_parametric" if plant_params else "")
-            fn = compile.compile_functions([], f"pbsm_loop_{controller.ident}{tag}", {name: (step, CHUNK)})[name]
+            fn, steps = compile.compile_loop(step, CHUNK, name, f"pbsm_loop_{controller.ident}{tag}")
+            _COMPILED[key] = ChunkRunner(fn, steps, steps is not None and _reports_nonfinite(steps))
         else:
-            fn = closed_loop_chunk(man, ctl, controller, CHUNK, payload, model_man, plant_params)
-        checks = compiled and fn.class_name() == "External" and _reports_nonfinite(fn)
-        _COMPILED[key] = compile.BufferedCall(fn, checks_finite=checks)
+            _COMPILED[key] = ChunkRunner(
+                closed_loop_chunk(man, ctl, controller, CHUNK, payload, model_man, plant_params)
+            )
     _LAST_RUNNER = (key, _COMPILED[key])
     return _COMPILED[key]
 
@@ -430,10 +450,12 @@ class Result:
         return np.hypot(*(self.r_d - self.r).T)
 
 
-def _result(controller, ref, st, yb, gains, mu, faults, meta, finite: bool | None = None) -> Result:
+def _result(controller, ref, st, yb, gains, mu, faults, meta, status: int | None = None) -> Result:
     """One run's :class:`Result` on views of its state rows ``st`` and outputs ``yb`` (:data:`Y`), one a sample;
-    :class:`DivergenceError` if it went non-finite (:func:`check_finite`).  ``finite`` is what the
-    compiled loop found (:func:`_iterate`), ``None`` if it did not look."""
+    :class:`DivergenceError` if it went non-finite (:func:`check_finite`), and ValueError if its
+    reference is not finite.  ``status`` is what the compiled loop found (:func:`_iterate`): 0 (all
+    finite), :data:`pbsm.compile.LOOP_NONFINITE` or :data:`pbsm.compile.LOOP_INPUT_NONFINITE`; ``None``
+    if it did not look (the reference was then checked before the run)."""
     res = Result(
         t=ref.t,
         q=st[:, plant.Q],
@@ -454,10 +476,14 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta, finite: bool | Non
         meta={"controller": controller.name, "gains": gains.tolist(), "mu": mu.tolist(), **(meta or {})},
         outputs=yb,
     )
-    if finite:
+    if status == 0:
         return res
+    if status is not None:
+        _check_reference(ref, ref.packed())  # the loop checked its inputs: a reference not finite is named as such
+        if status == compile.LOOP_INPUT_NONFINITE:
+            return res  # outputs finite; an input that is not is a controller's parameter (an infinite limit)
     with np.errstate(invalid="ignore", over="ignore"):
-        if finite is None and np.isfinite(st.sum() + yb.sum()):
+        if status is None and np.isfinite(st.sum() + yb.sum()):
             return res  # all finite (the sum of the contiguous blocks; an overflow only sends it to the search)
     check_finite(res)  # names the first non-finite command or plant quantity
     for block, what in ((st, "closed-loop state"), (yb, "loop output")):
@@ -465,7 +491,7 @@ def _result(controller, ref, st, yb, gains, mu, faults, meta, finite: bool | Non
         if bad.any():
             k, col = np.argwhere(bad)[0]
             raise _diverged(res, int(k), f"{what} entry {col + 1}")
-    return res  # finite after all: the sum overflowed, or only the padding after the run is not
+    return res  # finite after all: the sum of large finite entries overflowed
 
 
 @functools.lru_cache(maxsize=8)
@@ -483,19 +509,24 @@ def _rest_state(man: Manipulator, ctl: Controllers, q0: tuple, controller: Contr
     return x0
 
 
-def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, ref: trajectories.Reference, n_pad: int):
-    """What a run reads, for ``n_pad`` samples (``len(ref)`` rounded up to whole chunks).
+def _sample_inputs(
+    man: Manipulator, ctl: Controllers, controller: Controller, ref: trajectories.Reference, run: ChunkRunner
+):
+    """What a run of ``run`` (:func:`chunk_runner`) reads: compiled, the run's samples; in the VM, ``len(ref)``
+    rounded up to whole chunks.
 
     Returns the reference (``[q_d, dq_d, r_d, dr_d]`` of a sample a row), the hand and the fault
-    inputs one sample a row (so that, read as column-major ``rows x n_pad``, a chunk's columns are
-    contiguous; the fault inputs of a healthy run are one chunk's rows that every chunk reads), the
-    fault rows of the result, and the first closed-loop state.  The padding holds the last sample
-    of the reference and the faults and lets go of the hand; it is never part of a result.  Laid
-    out once, they are read by every run of a batch.
+    inputs one sample a row (so that, read as column-major ``rows x n``, a call's columns are
+    contiguous; the fault inputs of a healthy run are rows that every call reads: one row compiled,
+    one chunk's in the VM), the fault rows of the result, and the first closed-loop state.  The
+    padding holds the last sample of the reference and the faults and lets go of the hand; it is
+    never part of a result.  Laid out once, they are read by every run of a batch.  The reference is
+    checked (shapes, and that it is finite unless the compiled loop checks that as it reads it).
     """
     packed = ref.packed()  # the reference's own block, if its parts are still laid out so
-    _check_reference(ref, packed)
+    _check_reference(ref, packed, finite=not run.checks_finite)
     n = len(ref)
+    n_pad = n if run.steps is not None else n + (-n) % CHUNK
     if packed is not None and n == n_pad:
         refs = packed  # read as it is: a row a sample is what the loop reads
     else:
@@ -514,7 +545,7 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
         hands[:n] = ref.hand
     hands = np.ascontiguousarray(hands, dtype=float)
     if ref.fault is None:
-        fault_in, faults = _nominal_rows(man, CHUNK), _nominal_rows(man, n)
+        fault_in, faults = _nominal_rows(man, 1 if run.steps is not None else CHUNK), _nominal_rows(man, n)
     else:
         faults = ref.fault
         fault_in = faults if n == n_pad else np.concatenate([faults, np.repeat(faults[-1:], n_pad - n, axis=0)])
@@ -526,10 +557,10 @@ def _sample_inputs(man: Manipulator, ctl: Controllers, controller: Controller, r
     return refs, hands, fault_in, faults, x0
 
 
-def _check_reference(ref: trajectories.Reference, packed: np.ndarray | None = None) -> None:
-    """A one-line ValueError naming the part of ``ref`` that has the wrong shape or is not finite
-    (``packed``: :meth:`~pbsm.scenarios.trajectories.Reference.packed`, whose four parts are summed
-    at once: a finite sum is a finite block, and only a sum that is not leads to the search)."""
+def _check_reference(ref: trajectories.Reference, packed: np.ndarray | None = None, finite: bool = True) -> None:
+    """A one-line ValueError naming the part of ``ref`` that has the wrong shape or (with ``finite``) is
+    not finite (``packed``: :meth:`~pbsm.scenarios.trajectories.Reference.packed`, whose four parts are
+    summed at once: a finite sum is a finite block, and only a sum that is not leads to the search)."""
     n = len(ref)
     if n < 1:
         raise ValueError("the reference has no samples; it needs at least one")
@@ -547,11 +578,13 @@ def _check_reference(ref: trajectories.Reference, packed: np.ndarray | None = No
             raise ValueError(f"reference x0 has shape {shape}; it must be ({plant.N_STATES},), a plant state")
         if not np.all(np.isfinite(ref.x0)):
             raise ValueError("reference x0 is not finite everywhere; it must be")
+    if not finite:
+        return
     with np.errstate(invalid="ignore", over="ignore"):
-        finite = packed is not None and bool(np.isfinite(packed.sum()))
+        finite_block = packed is not None and bool(np.isfinite(packed.sum()))
     for name in widths:
         part = getattr(ref, name)
-        if part is None or (finite and name in trajectories.Reference.PARTS):
+        if part is None or (finite_block and name in trajectories.Reference.PARTS):
             continue
         if not np.all(np.isfinite(part)):
             raise ValueError(f"reference {name} is not finite everywhere; it must be")
@@ -578,20 +611,26 @@ def _buffer(fn: ca.Function):
 
 
 def _iterate(
-    run: compile.BufferedCall, refs, hands, fault_in, x0, gains, mu, out=None
-) -> tuple[np.ndarray, np.ndarray, bool | None]:
-    """One run: the chunk function of ``run`` (:func:`chunk_runner`) over the inputs of :func:`_sample_inputs`.
+    run: ChunkRunner, refs, hands, fault_in, x0, gains, mu, out=None
+) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """One run of ``run`` (:func:`chunk_runner`) over the inputs of :func:`_sample_inputs`.
 
-    Every chunk reads its inputs from the run's arrays and writes its states and outputs straight
-    into the run's result arrays (CasADi's buffer interface pointed at their slices: no copies).
-    Returns the states (row ``k``: the closed-loop state at sample ``k``) and the outputs, for the
-    padded length (into ``out``, if given), and whether they are all finite: the compiled loop
-    checks what it wrote (:func:`pbsm.compile.loop_source`); ``None`` from the VM's, which does not.
+    Compiled, the whole run is one call of the loop; in the VM, a call per chunk.  Either reads its
+    inputs from the run's arrays and writes its states and outputs straight into the run's result
+    arrays (no copies).  Returns the states (row ``k``: the closed-loop state at sample ``k``) and the
+    outputs, for the length of the inputs (into ``out``, if given), and the compiled loop's status
+    (:class:`pbsm.compile.LoopSteps`: whether its outputs and inputs are finite); ``None`` where it is
+    not known (the VM's, or a loop not seen to report it, :func:`_reports_nonfinite`).
     """
     fn = run.fn
     n_pad = hands.shape[0]
     states, y = out if out is not None else (np.empty((n_pad + 1, x0.size)), np.empty((n_pad, fn.size1_out(1))))
     states[0] = x0
+    per_sample_faults = fault_in.shape[0] == n_pad
+    if run.steps is not None:
+        held = (4, 5) if per_sample_faults else (3, 4, 5)
+        status = run.steps(n_pad, (states[0], refs, hands, fault_in, gains, mu), (states[1:], y), held)
+        return states, y, status if run.checks_finite else None
     held_gains = np.empty((CHUNK, gains.size))
     held_gains[:] = gains
     held_mu = np.empty((CHUNK, mu.size))
@@ -600,8 +639,6 @@ def _iterate(
     set_arg, set_res = buf.set_arg, buf.set_res
     set_arg(4, _flat(held_gains))
     set_arg(5, _flat(held_mu))
-    per_sample_faults = fault_in.shape[0] == n_pad
-    finite = True if run.checks_finite else None
     if not per_sample_faults:
         set_arg(3, _flat(fault_in))
     for start in range(0, n_pad, CHUNK):
@@ -614,21 +651,19 @@ def _iterate(
         set_res(0, _flat(states[start + 1 : end + 1]))
         set_res(1, _flat(y[start:end]))
         evaluate()
-        if buf.ret() == compile.LOOP_NONFINITE:
-            finite = False
-        elif buf.ret() != 0:
+        if buf.ret() not in (0, compile.LOOP_NONFINITE):  # a compiled chunk's NaN: the run is checked in NumPy
             raise RuntimeError(f"evaluating {fn.name()} failed (status {buf.ret()})")
-    return states, y, finite
+    return states, y, None
 
 
 def _run(run, man, ctl, controller, ref, gains, mus, meta) -> list[Result]:
-    """Iterate the chunk function ``run`` over the reference, once per column of ``mus``."""
+    """Iterate ``run`` over the reference, once per column of ``mus``."""
     n = len(ref)
-    refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n + (-n) % CHUNK)
+    refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, run)
     out = []
     for b in range(mus.shape[1]):
-        states, y, finite = _iterate(run, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
-        out.append(_result(controller, ref, states[:n], y[:n], gains, mus[:, b], faults, meta, finite))
+        states, y, status = _iterate(run, refs, hands, fault_in, x0, gains, np.ascontiguousarray(mus[:, b]))
+        out.append(_result(controller, ref, states[:n], y[:n], gains, mus[:, b], faults, meta, status))
     return out
 
 
@@ -637,7 +672,7 @@ def _has_payload(ref) -> bool:
 
 
 def _check(controller: Controller, gains, mus):
-    gains = np.asarray(gains, dtype=float).reshape(-1)
+    gains = np.ascontiguousarray(np.asarray(gains, dtype=float).reshape(-1))
     n = len(controller.param_names)
     if gains.shape != (n,) or mus.shape[0] != N_MODEL_ERROR:
         raise ValueError(
@@ -697,7 +732,7 @@ def simulate_batch(
     model_man: Manipulator | None = None,
     reduce: Callable[[Result], object] | None = None,
 ) -> list:
-    """Run one closed loop per column of ``mus`` (N_MODEL_ERROR x B), each through the compiled chunk function.
+    """Run one closed loop per column of ``mus`` (N_MODEL_ERROR x B), each a call of the compiled loop.
 
     ``threads > 1`` runs that many closed loops at a time on as many threads (the compiled function
     runs outside the GIL, each thread with its own work memory).  The inputs are laid out once for
@@ -718,8 +753,8 @@ def simulate_batch(
         raise ValueError(f"reduce {reduce!r} is not allowed; it must be a function of a Result, or None")
     run = chunk_runner(man, ctl, controller, True, _has_payload(ref), model_man)
     n = len(ref)
-    n_pad = n + (-n) % CHUNK
-    refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, n_pad)
+    refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, run)
+    n_pad = hands.shape[0]
     shape_x, shape_y = (n_pad + 1, x0.size), (n_pad, run.fn.size1_out(1))
     if reduce is None:
         # one block for all the runs: large enough for transparent huge pages, so that writing the
@@ -730,11 +765,11 @@ def simulate_batch(
     def one(b: int):
         mu = np.ascontiguousarray(mus[:, b])
         if reduce is None:
-            states, y, finite = _iterate(run, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
-            return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, finite)
+            states, y, status = _iterate(run, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
+            return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, status)
         with _run_arrays(shape_x, shape_y) as out:
-            states, y, finite = _iterate(run, refs, hands, fault_in, x0, gains, mu, out)
-            kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, finite))
+            states, y, status = _iterate(run, refs, hands, fault_in, x0, gains, mu, out)
+            kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, status))
             where = _sharing(kept, out)
         if where is not None:
             raise ValueError(
