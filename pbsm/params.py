@@ -57,6 +57,8 @@ __all__ = [
     "FaultSet",
     "MetricSettings",
     "ClaimRuns",
+    "PointMassStudy",
+    "ModelChecks",
     "Experiments",
     "load_manipulator",
     "load_controllers",
@@ -431,6 +433,46 @@ class ClaimRuns:
 
 
 @dataclass(frozen=True)
+class PointMassStudy:
+    """The law's study on a point mass (``[point_mass]``, notebook 02, :mod:`pbsm.scenarios.point_mass`)."""
+
+    mass_kg: float = _q("kg", 0.0, 1e3, lo_open=True)
+    duration_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    release_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    hand_drag_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    hand_stiffness_N_m: float = _q("N/m", 0.0, 1e7, lo_open=True)
+    hand_damping_N_s_m: float = _q("N s/m", 0.0, 1e6)
+    push_small_m: float = _q("m", 0.0, 10.0, lo_open=True)
+    push_large_m: float = _q("m", 0.0, 10.0, lo_open=True)
+    step_small_m: float = _q("m", 0.0, 10.0, lo_open=True)
+    step_large_m: float = _q("m", 0.0, 10.0, lo_open=True)
+    lambda_study_duration_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    lambda_short_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    lambda_long_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    kp_stiff_N_m: float = _q("N/m", 0.0, 1e7, lo_open=True)
+    kd_stiff_N_s_m: float = _q("N s/m", 0.0, 1e6)
+    proxy_study_duration_s: float = _q("s", 0.0, 1e3, lo_open=True)
+    massless_step_s: float = _q("s", 0.0, 1.0, lo_open=True)
+    proxy_mass_heavy_kg: float = _q("kg", 0.0, 1e3, lo_open=True)
+    proxy_mass_light_kg: float = _q("kg", 0.0, 1e3, lo_open=True)
+    proxy_step_heavy_s: float = _q("s", 0.0, 1.0, lo_open=True)
+    proxy_step_coarse_s: float = _q("s", 0.0, 1.0, lo_open=True)
+    proxy_step_fine_s: float = _q("s", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ModelChecks:
+    """The settings of the model's checks (``[model_checks]``, notebook 01)."""
+
+    pressure_step_bar: float = _q("bar", 0.0, 10.0, lo_open=True)
+    pressure_step_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    free_arm_hold_s: float = _q("s", 0.0, 100.0)
+    energy_q1_deg: float = _q("deg", -180.0, 180.0)
+    energy_q2_deg: float = _q("deg", -180.0, 180.0)
+    energy_duration_s: float = _q("s", 0.0, 1e3, lo_open=True)
+
+
+@dataclass(frozen=True)
 class Experiments:
     """The paper's experiments as data (``models/experiments.toml``)."""
 
@@ -441,6 +483,8 @@ class Experiments:
     faults: FaultSet
     metrics: MetricSettings
     claims: ClaimRuns
+    point_mass: PointMassStudy
+    model_checks: ModelChecks
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
 
 
