@@ -55,13 +55,31 @@ def test_two_arms_from_different_ranges_differ_through_one_compiled_function(man
     high = {"muscles_joint1.hysteresis_fraction": 0.03, "arm.link1.mass_kg": 1.3, "muscles_joint1.lever_m": 0.038}
     arms = [params.with_values(man, v) for v in (low, high)]
     jobs = [_job(i, a, _nominal_theta(a, keys), ctl, ctrl) for i, a in enumerate(arms)]
-    before = len(ensembles._RUNNERS)
+    before = len(ensembles._RUNNERS) + len(simulate._COMPILED)
     out = ensembles.run_jobs(man, ctl, ctrl, ref, jobs, keys, width=2, threads=1)
-    assert len(ensembles._RUNNERS) <= before + 1  # one compiled function ran both arms
+    assert len(ensembles._RUNNERS) + len(simulate._COMPILED) <= before + 1  # one compiled function ran both arms
     assert np.max(np.abs(out[0].q - out[1].q)) > math.radians(0.5)
     for arm, res, job in zip(arms, out, jobs, strict=True):  # each is its own constant-folded build
         own = simulate.simulate(arm, ctl, ctrl, ref, job.gains, job.mu)
         assert np.max(np.abs(res.r - own.r)) < 1e-9
+
+
+def test_the_whole_run_loop_on_threads_is_the_mapped_chunk_bit_for_bit(man, ctl, exp, keys, monkeypatch):
+    """A block's runs, each one call of the compiled loop over the whole run on two threads, are those
+    of the parametric chunk mapped over the block (what the virtual machine runs, here compiled)."""
+    ctrl = get_controller("method2")
+    ref = experiments.reference("circle", man, exp).head(2300)  # not whole chunks
+    theta, arms = ensembles.draw_arms(man, 3, seed=5)
+    jobs = [_job(i, a, theta[i], ctl, ctrl) for i, a in enumerate(arms)]
+    whole = ensembles.run_jobs(man, ctl, ctrl, ref, jobs, keys, width=3, threads=2)
+    assert isinstance(ensembles._runner(man, ctl, ctrl, keys, 3, 2), simulate.ChunkRunner)
+    real = simulate.chunk_runner
+    monkeypatch.setattr(ensembles, "chunk_runner", lambda *a: simulate.ChunkRunner(real(*a).fn))  # no whole-run entry
+    mapped = ensembles.run_jobs(man, ctl, ctrl, ref, jobs, keys, width=2, threads=1)
+    assert not isinstance(ensembles._runner(man, ctl, ctrl, keys, 2, 1), simulate.ChunkRunner)
+    for a, b in zip(whole, mapped, strict=True):
+        assert np.array_equal(a.outputs, b.outputs) and np.array_equal(a.q, b.q) and np.array_equal(a.p, b.p)
+        assert a.meta == b.meta
 
 
 def test_a_run_that_goes_non_finite_is_an_error_naming_its_arm(man, ctl, exp, keys):

@@ -13,9 +13,11 @@ Arms
     documented model error (its ``[model_error]``), as on the nominal arm.
 
 Runs
-    The parametric closed loop (:func:`pbsm.scenarios.simulate.closed_loop_chunk` with ``plant_params``)
-    is mapped over a block of runs and compiled once per controller and block width; a run is one
-    column: its arm (``theta``), its controller parameters (gain scale) and its model error.
+    The parametric closed loop (:func:`pbsm.scenarios.simulate.closed_loop_step` with ``plant_params``),
+    compiled once per controller: a run is one call of its loop over the whole run
+    (:class:`pbsm.compile.LoopSteps`, the runs of a block on threads) with its arm (``theta``), its
+    controller parameters (gain scale) and its model error held.  In the virtual machine, its chunk
+    (:func:`pbsm.scenarios.simulate.closed_loop_chunk`) mapped over a block of runs instead.
 
 Budget per arm (:class:`Budget`)
     Every experiment of the paper for every controller; C8's PID step and 10 s circle at
@@ -35,6 +37,7 @@ Sensitivity
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
 import warnings
@@ -52,7 +55,9 @@ from pbsm.scenarios import claims, experiments, sweep
 from pbsm.scenarios.simulate import (
     CHUNK,
     N_Y,
+    ChunkRunner,
     _result,
+    chunk_runner,
     closed_loop_chunk,
     initial_state,
     initial_state_from,
@@ -169,7 +174,12 @@ _RUNNERS: dict = {}
 
 
 def _runner(man: Manipulator, ctl: Controllers, controller, keys: tuple[str, ...], width: int, threads: int):
-    """The parametric chunk of ``controller`` mapped over ``width`` runs, compiled; cached by all of it."""
+    """The parametric closed loop of ``controller``: compiled, the loop over a whole run (a
+    :class:`pbsm.scenarios.simulate.ChunkRunner`, cached by :func:`~pbsm.scenarios.simulate.chunk_runner`);
+    in the VM, its chunk mapped over ``width`` runs (cached by all of it)."""
+    loop = chunk_runner(man, ctl, controller, True, False, None, keys)
+    if loop.steps is not None:
+        return loop
     key = (man, ctl, controller, keys, width, threads)
     if key not in _RUNNERS:
         chunk = closed_loop_chunk(man, ctl, controller, plant_params=keys)
@@ -223,15 +233,63 @@ def run_jobs(
         raise ValueError("the ensemble runs the paper's experiments; a fault reference is not one of them")
     width = _width(width, len(jobs), threads)
     run = _runner(man, ctl, controller, tuple(keys), width, threads)
-    refs, hands = _padded_inputs(ref)
+    refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
     out = []
     for start in range(0, len(jobs), width):
-        out += _run_block(run, ctl, controller, ref, refs, hands, list(jobs[start : start + width]), width, reduce)
+        out += _run_block(
+            run, ctl, controller, ref, refs, hands, list(jobs[start : start + width]), width, reduce, threads
+        )
     return out
 
 
-def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, reduce) -> list:
+def _diverged(controller, job) -> ValueError:
+    return ValueError(
+        f"arm {job.arm} went non-finite with {controller.name} in {job.meta.get('experiment')} "
+        f"({ {k: v for k, v in job.meta.items() if k != 'overrides'} })"
+    )
+
+
+def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int, reduce) -> list:
+    """The results (or ``reduce(job, result)``) of the jobs of a block, each one call of the compiled loop
+    over the whole run (its arm, gains and model error held), ``threads`` at a time."""
+    n = len(ref)
+    packed = ref.packed()
+    refs = packed if packed is not None else np.ascontiguousarray(ref.stacked().T)
+    hands = np.ascontiguousarray(ref.hand, dtype=float)
+
+    def one(job):
+        if ref.x0 is None:
+            x0 = initial_state(job.man, ctl, ref.q_d[0], controller)
+        else:
+            x0 = initial_state_from(job.man, ref.x0, controller)
+        fault = nominal_faults(job.man, 1)
+        states, y = np.empty((n + 1, x0.size)), np.empty((n, N_Y))
+        states[0] = x0
+        args = (
+            states[0],
+            refs,
+            hands,
+            fault,
+            *(np.ascontiguousarray(v, dtype=float) for v in (job.gains, job.mu, job.theta)),
+        )
+        status = run.steps(n, args, (states[1:], y), held=(3, 4, 5, 6))
+        if not (run.checks_finite and status == 0) and not (np.all(np.isfinite(states)) and np.all(np.isfinite(y))):
+            raise _diverged(controller, job)
+        res = _result(
+            controller, ref, states[:n], y, job.gains, job.mu, np.tile(fault[0], (n, 1)), {**job.meta, "arm": job.arm}
+        )
+        return res if reduce is None else reduce(job, res)
+
+    if threads == 1 or len(block) == 1:
+        return [one(job) for job in block]
+    with concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="pbsm-ensemble") as pool:
+        return list(pool.map(one, block))
+
+
+def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, reduce, threads: int = 1) -> list:
     """The results (or ``reduce(job, result)``) of the jobs of one block of at most ``width`` runs."""
+    if isinstance(run, ChunkRunner):
+        return _run_whole(run, ctl, controller, ref, block, threads, reduce)
     n = len(ref)
     n_pad = refs.shape[1]
     count = len(block)
@@ -262,10 +320,7 @@ def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, 
     out = []
     for b, job in enumerate(block[:count]):
         if not (np.all(np.isfinite(states[b, :, : n + 1])) and np.all(np.isfinite(y[b, :, :n]))):
-            raise ValueError(
-                f"arm {job.arm} went non-finite with {controller.name} in {job.meta.get('experiment')} "
-                f"({ {k: v for k, v in job.meta.items() if k != 'overrides'} })"
-            )
+            raise _diverged(controller, job)
         res = _result(
             controller,
             ref,
@@ -303,8 +358,9 @@ def _block_task(shared: _Shared, ref, controller: str, block: list, width: int) 
     whose compiled function for the controller and width is built or loaded once)."""
     ctrl = get_controller(controller)
     run = _runner(shared.man, shared.ctl, ctrl, shared.keys, width, shared.threads)
-    refs, hands = _padded_inputs(ref)
-    return _run_block(run, shared.ctl, ctrl, ref, refs, hands, block, width, functools.partial(_reduce, shared.exp))
+    refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
+    reduce = functools.partial(_reduce, shared.exp)
+    return _run_block(run, shared.ctl, ctrl, ref, refs, hands, block, width, reduce, shared.threads)
 
 
 def _meta(experiment: str, period_s, gain_scale: float = 1.0, model_error: float = 1.0) -> dict:
