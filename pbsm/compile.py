@@ -486,7 +486,7 @@ class LoopSteps:
             return None
         if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
             raise ValueError(f"{self.name}: {what} must be a C-contiguous float64 array")
-        if a.size < rows * width or (a.ndim > 1 and a.shape[-1] != width):
+        if (a.size != rows * width) if a.ndim < 2 else (a.size < rows * width or a.shape[-1] != width):
             raise ValueError(f"{self.name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
         if writable and not a.flags.writeable:
             raise ValueError(f"{self.name}: {what} is read-only; the loop writes it")

@@ -165,6 +165,9 @@ def test_a_run_of_any_length_refuses_arrays_that_do_not_fit_naming_them(tmp_path
     read_only.setflags(write=False)
     with pytest.raises(ValueError, match="output 1 is read-only"):
         steps(N, args, [res[0], read_only])
+    too_long = r"input 0 has shape \(3,\); it needs 1 rows of 2"  # refused, not cut
+    with pytest.raises(ValueError, match=too_long):
+        steps(N, [np.zeros(3), *args[1:]], res)
     with pytest.raises(ValueError, match="held input 0; only inputs 1 to 2 can be"):
         steps(N, args, res, held=(0,))
     with pytest.raises(ValueError, match="0 steps; it takes a positive whole number"):

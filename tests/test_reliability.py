@@ -459,3 +459,37 @@ def test_the_readme_error_commands_give_the_exit_status_they_show():
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == len(expected) and all(ln.startswith("pbsm: error: ") for ln in lines), proc.stderr
     assert "diverged" in lines[-1]
+
+
+@pytest.mark.parametrize("wrapper", [SystemError, ImportError])
+def test_a_ctrl_c_that_surfaces_as_another_error_is_an_interrupt(monkeypatch, capsys, wrapper):
+    """A Ctrl-C inside CasADi's NumPy conversion comes back as a SystemError, one inside an extension
+    module's initialisation (seen: SciPy's HiGHS, imported while the arguments were parsed) as an
+    ImportError, each caused by the KeyboardInterrupt: the CLI says interrupted, in one line."""
+    import argparse
+
+    from pbsm.faces import cli
+
+    def parser_running(func):
+        class Parser:
+            def parse_args(self, argv):
+                return argparse.Namespace(func=func)
+
+        return Parser
+
+    def interrupted(_args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as err:
+            raise wrapper("initialization failed") from err
+
+    monkeypatch.setattr(cli, "_parser", parser_running(interrupted))
+    assert cli.main([]) == cli.EXIT_INTERRUPTED
+    assert capsys.readouterr().err == "pbsm: interrupted\n"
+
+    def other(_args):
+        raise wrapper("not an interrupt")
+
+    monkeypatch.setattr(cli, "_parser", parser_running(other))
+    with pytest.raises(wrapper, match="not an interrupt"):
+        cli.main([])

@@ -607,7 +607,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pbsm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except SystemError as err:  # a Ctrl-C inside CasADi's NumPy conversion surfaces as a SystemError
+    except (SystemError, ImportError) as err:  # a Ctrl-C inside CasADi's NumPy conversion surfaces as a
+        # SystemError, one inside the initialisation of an extension module (SciPy's, say) as an ImportError
         if not _caused_by_interrupt(err):
             raise
         print("pbsm: interrupted", file=sys.stderr)

@@ -16,7 +16,8 @@ Runs
     The parametric closed loop (:func:`pbsm.scenarios.simulate.closed_loop_step` with ``plant_params``),
     compiled once per controller: a run is one call of its loop over the whole run
     (:class:`pbsm.compile.LoopSteps`, the runs of a block on threads) with its arm (``theta``), its
-    controller parameters (gain scale) and its model error held.  In the virtual machine, its chunk
+    controller parameters (gain scale) and its model error held.  In the virtual machine (or where the
+    library cannot be opened for runs of any length), its chunk
     (:func:`pbsm.scenarios.simulate.closed_loop_chunk`) mapped over a block of runs instead.
 
 Budget per arm (:class:`Budget`)
@@ -82,7 +83,8 @@ __all__ = [
 @dataclass(frozen=True)
 class Budget:
     """What runs on each arm: C8's number of PID gain scales (1 included) and C5's model-error draws
-    per PBSMC method; ``width`` runs per compiled call, on ``threads`` threads."""
+    per PBSMC method; ``width`` runs per block (a task on Dask; one compiled call in the VM), run on
+    ``threads`` threads."""
 
     gain_scales: int = 3
     sweep_runs: int = 16
@@ -190,7 +192,8 @@ def _runner(man: Manipulator, ctl: Controllers, controller, keys: tuple[str, ...
 
 
 def _width(width: int, jobs: int, threads: int) -> int:
-    """The runs per compiled call: ``width``, at most ``jobs``, a multiple of ``threads``."""
+    """The runs per block: ``width``, at most ``jobs``, a multiple of ``threads`` (the VM's mapped chunk
+    splits a block between its threads)."""
     width = max(1, min(width, jobs))
     return threads * math.ceil(width / threads) if threads > 1 else width
 
@@ -215,7 +218,7 @@ def run_jobs(
     threads: int = 2,
     reduce: Callable | None = None,
 ) -> list:
-    """Run every job over the reference ``ref`` through the batched parametric function.
+    """Run every job over the reference ``ref`` through the parametric closed loop, in blocks of ``width``.
 
     ``man`` is the nominal set the function is built from (its estimates ``keys`` become
     ``theta``); each job's arm gives its own initial state (at rest on ``ref.q_d[0]`` on the
@@ -257,12 +260,20 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
     refs = packed if packed is not None else np.ascontiguousarray(ref.stacked().T)
     hands = np.ascontiguousarray(ref.hand, dtype=float)
 
-    def one(job):
-        if ref.x0 is None:
-            x0 = initial_state(job.man, ctl, ref.q_d[0], controller)
-        else:
-            x0 = initial_state_from(job.man, ref.x0, controller)
-        fault = nominal_faults(job.man, 1)
+    # each arm's first state and supply limit here, not on the threads: their builders share caches
+    # (pbsm.parametric.cache) that are not made for threads
+    starts = [
+        (
+            initial_state(job.man, ctl, ref.q_d[0], controller)
+            if ref.x0 is None
+            else initial_state_from(job.man, ref.x0, controller),
+            nominal_faults(job.man, 1),
+        )
+        for job in block
+    ]
+
+    def one(k: int):
+        job, (x0, fault) = block[k], starts[k]
         states, y = np.empty((n + 1, x0.size)), np.empty((n, N_Y))
         states[0] = x0
         args = (
@@ -275,15 +286,17 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
         status = run.steps(n, args, (states[1:], y), held=(3, 4, 5, 6))
         if not (run.checks_finite and status == 0) and not (np.all(np.isfinite(states)) and np.all(np.isfinite(y))):
             raise _diverged(controller, job)
+        meta = {**job.meta, "arm": job.arm}
+        faults = np.tile(fault[0], (n, 1))
         res = _result(
-            controller, ref, states[:n], y, job.gains, job.mu, np.tile(fault[0], (n, 1)), {**job.meta, "arm": job.arm}
+            controller, ref, states[:n], y, job.gains, job.mu, faults, meta, status if run.checks_finite else None
         )
         return res if reduce is None else reduce(job, res)
 
     if threads == 1 or len(block) == 1:
-        return [one(job) for job in block]
+        return [one(k) for k in range(len(block))]
     with concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="pbsm-ensemble") as pool:
-        return list(pool.map(one, block))
+        return list(pool.map(one, range(len(block))))
 
 
 def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, reduce, threads: int = 1) -> list:
@@ -355,7 +368,7 @@ def _reduce(exp: Experiments, job: Job, res) -> object:
 
 def _block_task(shared: _Shared, ref, controller: str, block: list, width: int) -> list:
     """One Dask task: a block of runs of one controller and experiment, reduced (runs on a worker,
-    whose compiled function for the controller and width is built or loaded once)."""
+    whose compiled loop for the controller is built or loaded once)."""
     ctrl = get_controller(controller)
     run = _runner(shared.man, shared.ctl, ctrl, shared.keys, width, shared.threads)
     refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
