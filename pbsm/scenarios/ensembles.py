@@ -57,12 +57,14 @@ from pbsm.scenarios.simulate import (
     CHUNK,
     N_Y,
     ChunkRunner,
+    _iterate,
     _result,
     chunk_runner,
     closed_loop_chunk,
     initial_state,
     initial_state_from,
     nominal_faults,
+    reference_rows,
 )
 
 __all__ = [
@@ -256,10 +258,7 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
     """The results (or ``reduce(job, result)``) of the jobs of a block, each one call of the compiled loop
     over the whole run (its arm, gains and model error held), ``threads`` at a time."""
     n = len(ref)
-    packed = ref.packed()
-    refs = packed if packed is not None else np.ascontiguousarray(ref.stacked().T)
-    hands = np.ascontiguousarray(ref.hand, dtype=float)
-
+    refs, hands = reference_rows(ref, n, ref.packed())
     # each arm's first state and supply limit here, not on the threads: their builders share caches
     # (pbsm.parametric.cache) that are not made for threads
     starts = [
@@ -274,23 +273,12 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
 
     def one(k: int):
         job, (x0, fault) = block[k], starts[k]
-        states, y = np.empty((n + 1, x0.size)), np.empty((n, N_Y))
-        states[0] = x0
-        args = (
-            states[0],
-            refs,
-            hands,
-            fault,
-            *(np.ascontiguousarray(v, dtype=float) for v in (job.gains, job.mu, job.theta)),
-        )
-        status = run.steps(n, args, (states[1:], y), held=(3, 4, 5, 6))
-        if not (run.checks_finite and status == 0) and not (np.all(np.isfinite(states)) and np.all(np.isfinite(y))):
+        gains, mu, theta = (np.ascontiguousarray(v, dtype=float) for v in (job.gains, job.mu, job.theta))
+        states, y, status = _iterate(run, refs, hands, fault, x0, gains, mu, theta=theta)
+        if status != 0 and not (np.all(np.isfinite(states)) and np.all(np.isfinite(y))):
             raise _diverged(controller, job)
         meta = {**job.meta, "arm": job.arm}
-        faults = np.tile(fault[0], (n, 1))
-        res = _result(
-            controller, ref, states[:n], y, job.gains, job.mu, faults, meta, status if run.checks_finite else None
-        )
+        res = _result(controller, ref, states[:n], y, job.gains, job.mu, np.tile(fault[0], (n, 1)), meta, status)
         return res if reduce is None else reduce(job, res)
 
     if threads == 1 or len(block) == 1:

@@ -53,6 +53,7 @@ __all__ = [
     "chunk_runner",
     "ChunkRunner",
     "chunk_name",
+    "reference_rows",
     "simulate",
     "simulate_batch",
     "replay_tip",
@@ -527,6 +528,26 @@ def _sample_inputs(
     _check_reference(ref, packed, finite=not run.checks_finite)
     n = len(ref)
     n_pad = n if run.steps is not None else n + (-n) % CHUNK
+    refs, hands = reference_rows(ref, n_pad, packed)
+    if ref.fault is None:
+        fault_in, faults = _nominal_rows(man, 1 if run.steps is not None else CHUNK), _nominal_rows(man, n)
+    else:
+        faults = ref.fault
+        fault_in = faults if n == n_pad else np.concatenate([faults, np.repeat(faults[-1:], n_pad - n, axis=0)])
+        fault_in = np.ascontiguousarray(fault_in, dtype=float)
+    if ref.x0 is None:
+        x0 = _rest_state(man, ctl, tuple(ref.q_d[0]), controller)
+    else:
+        x0 = initial_state_from(man, ref.x0, controller)
+    return refs, hands, fault_in, faults, x0
+
+
+def reference_rows(ref: trajectories.Reference, n_pad: int, packed: np.ndarray | None = None):
+    """The reference (``[q_d, dq_d, r_d, dr_d]`` of a sample a row) and the hand, for ``n_pad >= len(ref)``
+    samples, as the loop reads them; the padding holds the last sample of the reference and lets go
+    of the hand.  ``packed``: :meth:`~pbsm.scenarios.trajectories.Reference.packed`, read as it is
+    when there is no padding."""
+    n = len(ref)
     if packed is not None and n == n_pad:
         refs = packed  # read as it is: a row a sample is what the loop reads
     else:
@@ -543,18 +564,7 @@ def _sample_inputs(
     hands = ref.hand if n == n_pad else np.zeros((n_pad, 4))
     if n != n_pad:
         hands[:n] = ref.hand
-    hands = np.ascontiguousarray(hands, dtype=float)
-    if ref.fault is None:
-        fault_in, faults = _nominal_rows(man, 1 if run.steps is not None else CHUNK), _nominal_rows(man, n)
-    else:
-        faults = ref.fault
-        fault_in = faults if n == n_pad else np.concatenate([faults, np.repeat(faults[-1:], n_pad - n, axis=0)])
-        fault_in = np.ascontiguousarray(fault_in, dtype=float)
-    if ref.x0 is None:
-        x0 = _rest_state(man, ctl, tuple(ref.q_d[0]), controller)
-    else:
-        x0 = initial_state_from(man, ref.x0, controller)
-    return refs, hands, fault_in, faults, x0
+    return refs, np.ascontiguousarray(hands, dtype=float)
 
 
 def _check_reference(ref: trajectories.Reference, packed: np.ndarray | None = None, finite: bool = True) -> None:
@@ -611,7 +621,7 @@ def _buffer(fn: ca.Function):
 
 
 def _iterate(
-    run: ChunkRunner, refs, hands, fault_in, x0, gains, mu, out=None
+    run: ChunkRunner, refs, hands, fault_in, x0, gains, mu, out=None, theta=None
 ) -> tuple[np.ndarray, np.ndarray, int | None]:
     """One run of ``run`` (:func:`chunk_runner`) over the inputs of :func:`_sample_inputs`.
 
@@ -620,7 +630,8 @@ def _iterate(
     arrays (no copies).  Returns the states (row ``k``: the closed-loop state at sample ``k``) and the
     outputs, for the length of the inputs (into ``out``, if given), and the compiled loop's status
     (:class:`pbsm.compile.LoopSteps`: whether its outputs and inputs are finite); ``None`` where it is
-    not known (the VM's, or a loop not seen to report it, :func:`_reports_nonfinite`).
+    not known (the VM's, or a loop not seen to report it, :func:`_reports_nonfinite`).  ``theta``: the
+    plant's parameters of a loop built with ``plant_params`` (held; compiled loops only).
     """
     fn = run.fn
     n_pad = hands.shape[0]
@@ -629,8 +640,13 @@ def _iterate(
     per_sample_faults = fault_in.shape[0] == n_pad
     if run.steps is not None:
         held = (4, 5) if per_sample_faults else (3, 4, 5)
-        status = run.steps(n_pad, (states[0], refs, hands, fault_in, gains, mu), (states[1:], y), held)
+        args = (states[0], refs, hands, fault_in, gains, mu)
+        if theta is not None:
+            args, held = (*args, theta), (*held, 6)
+        status = run.steps(n_pad, args, (states[1:], y), held)
         return states, y, status if run.checks_finite else None
+    if theta is not None:
+        raise ValueError("theta is run by a compiled loop only; in the VM, map the chunk (pbsm.scenarios.ensembles)")
     held_gains = np.empty((CHUNK, gains.size))
     held_gains[:] = gains
     held_mu = np.empty((CHUNK, mu.size))
