@@ -81,7 +81,7 @@ from pbsm.control.controllers import (
     get_controller,
 )
 from pbsm.layout import Layout
-from pbsm.params import Controllers, Manipulator
+from pbsm.params import Controllers, DeltaP, Manipulator
 from pbsm.physics import actuation, arm, plant, pneumatics
 from pbsm.scenarios import simulate
 
@@ -127,6 +127,14 @@ CLOSED_LOOP_INPUTS = ["q_d1", "q_d2", "w1", "w2", "e_p1", "e_p2", "e_p3", "e_p4"
 N_INPUTS = len(CLOSED_LOOP_INPUTS)
 _PLANT_STATES = ["q1", "q2", "dq1", "dq2", "p1", "p2", "p3", "p4", "z1", "z2", "z3", "z4"]
 _TICK_STATES = ["qprev1", "qprev2", "dqest1", "dqest2"]
+_CACHE_SIZE = 256
+"""Entries of the caches of this module's CasADi functions, each keyed by all that builds it: the arm
+(as given, or as the options put it in the linear model), the controller settings and the controller;
+the pose, the gains and the model error are inputs, never keys.  256 holds a gain tuner's 64 drawn
+arms, each with its own settings, times the 4 controllers without rebuilding.  The Jacobians of the
+loop (:func:`_loop_linear`, about 40 000 instructions) take about 3 MB an entry, so that cache holds at
+most about 0.8 GB; the loop map (about 0.3 MB, two arms per pair: as given for the rest state and as
+linearised) gets twice the entries, the others are smaller."""
 
 
 def _state_names(spec: Controller) -> list[str]:
@@ -203,12 +211,32 @@ def plant_equilibrium(
     The pressures are ``p_m + offset_bar +/- Delta-p``, with Delta-p of eq. (16) for the plant's own
     torque functions and gravity about that mean; ``offset_bar`` is the regulators' calibration offset
     (what they deliver above a set point ``p_m +/- Delta-p``).  Hysteresis states zero.
+
+    Raises
+    ------
+    ValueError
+        For a pose outside the joint ranges or not finite, or one where a pair has no torque authority
+        (:func:`pbsm.physics.actuation.delta_p_from_torque`).
     """
     q = check_pose(man, q)
     mean = ctl.delta_p.mean_pressure_bar + offset_bar
-    dp = np.asarray(actuation.delta_p_from_torque(man, ctl.delta_p, q, arm.gravity(man.arm)(q), p_m=mean)).ravel()
+    m, dp = (np.asarray(v).ravel() for v in _rest_delta_p(man, ctl.delta_p)(q, mean))
+    if not np.all(np.abs(m[0::2] - m[1::2]) >= ctl.delta_p.min_torque_gain_N_m_bar):
+        # no torque authority at q: its own check raises, naming the joint
+        dp = actuation.delta_p_from_torque(man, ctl.delta_p, q, arm.gravity(man.arm)(q), p_m=mean)
     p = np.array([mean + dp[0], mean - dp[0], mean + dp[1], mean - dp[1]])
     return np.asarray(plant.initial_state(q, p)), p, dp
+
+
+@functools.lru_cache(maxsize=2 * _CACHE_SIZE)
+def _rest_delta_p(man: Manipulator, dp: DeltaP) -> ca.Function:
+    """``rest_delta_p(q, p_m) -> (m, dp)``: the torque functions (N m/bar) and the Delta-p (bar) of
+    eq. (16) that hold the arm against gravity at ``q`` about the mean ``p_m``, the expressions of
+    :func:`pbsm.physics.actuation.delta_p_from_torque` in one function, built once per arm."""
+    q, p_m = ca.SX.sym("q", 2), ca.SX.sym("p_m")
+    tau = arm.gravity(man.arm)(q)
+    out = [actuation.torque_functions(man)(q), actuation.torque_to_delta_p(man, dp)(q, tau, p_m)]
+    return ca.Function("rest_delta_p", [q, p_m], out, ["q", "p_m"], ["m", "dp"])
 
 
 def _hysteresis_basis(ode_jac_z_dq: np.ndarray, n_other: int, mode: str) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -281,10 +309,16 @@ def plant_model(
 def _dz_dq(man: Manipulator, ctl: Controllers, q) -> np.ndarray:
     """``d(dz/dt)/d(dq)`` (4 x 2) of the plant at rest at ``q``: the ``S`` of ``z = S (q - q_0)``."""
     x0, p_ref, _ = plant_equilibrium(man, ctl, q)
-    xs = ca.SX.sym("x", plant.N_STATES)
+    return np.asarray(_dz_dq_function(man)(x0, p_ref))
+
+
+@functools.lru_cache(maxsize=_CACHE_SIZE)
+def _dz_dq_function(man: Manipulator) -> ca.Function:
+    """``dz_dq(x, p_ref) -> d(dz/dt)/d(dq)`` (4 x 2) of the plant, no force at the tip."""
+    xs, p_ref = ca.SX.sym("x", plant.N_STATES), ca.SX.sym("p_ref", 4)
     ode = plant.plant_ode(man)
-    fn = ca.Function("dz_dq", [xs], [ca.jacobian(ode(xs, ca.DM(p_ref), ca.DM.zeros(2))[plant.Z], xs[plant.DQ])])
-    return np.asarray(fn(x0))
+    jac = ca.jacobian(ode(xs, p_ref, ca.DM.zeros(2))[plant.Z], xs[plant.DQ])
+    return ca.Function("dz_dq", [xs, p_ref], [jac], ["x", "p_ref"], ["dz_dq"])
 
 
 def _check_finite(what: str, *arrays) -> None:
@@ -337,8 +371,8 @@ def _spec(controller: str) -> Controller:
     return spec
 
 
-@functools.lru_cache(maxsize=16)
-def _loop_map(man: Manipulator, ctl: Controllers, controller: str) -> ca.Function:
+@functools.lru_cache(maxsize=2 * _CACHE_SIZE)
+def _loop_map(man: Manipulator, ctl: Controllers, controller: str | Controller) -> ca.Function:
     """``loop_map(xc, u, gains, mu) -> (xc_next, dp)``: one period of the closed loop of
     :func:`pbsm.scenarios.simulate.closed_loop_step` (same state layout) without the encoder's quantisation.
 
@@ -376,6 +410,45 @@ def _loop_map(man: Manipulator, ctl: Controllers, controller: str) -> ca.Functio
         [xc_next, dp],
         ["xc", "u", "gains", "mu"],
         ["xc_next", "dp"],
+    )
+
+
+@functools.lru_cache(maxsize=_CACHE_SIZE)
+def _loop_linear(man: Manipulator, ctl: Controllers, controller: str | Controller) -> ca.Function:
+    """``loop_linear(xc, u, gains, mu) -> (A, B, C, D)``: the Jacobians of :func:`_loop_map` (``xc_next``
+    and the outputs ``y = [q, dp]``) by ``xc`` and ``u``, the gains and the model error inputs, so that one
+    function serves every pose and gain vector."""
+    spec = _spec(controller)
+    fn = _loop_map(man, ctl, controller)
+    xc, u = ca.SX.sym("xc", _linear_layout(spec).size), ca.SX.sym("u", N_INPUTS)
+    gains, mu = ca.SX.sym("gains", len(spec.param_names)), ca.SX.sym("mu", len(ctl.model_error.vector()))
+    xn, dp = fn(xc, u, gains, mu)
+    y = ca.vertcat(xc[plant.Q], dp)
+    return ca.Function(
+        "loop_linear",
+        [xc, u, gains, mu],
+        [ca.jacobian(xn, xc), ca.jacobian(xn, u), ca.jacobian(y, xc), ca.jacobian(y, u)],
+        ["xc", "u", "gains", "mu"],
+        ["A", "B", "C", "D"],
+    )
+
+
+@functools.lru_cache(maxsize=_CACHE_SIZE)
+def _law_rest(man: Manipulator, ctl: Controllers, controller: str | Controller) -> tuple[ca.Function, ca.Function]:
+    """``law_rest(a, x, q, gains, mu) -> dp`` and ``law_rest_jacobian(a, x, q, gains, mu) -> d(dp)/da``:
+    the Delta-p command of :func:`_loop_map` with the plant in state ``x`` (12) at rest, the encoder
+    reading ``q`` now and before, no velocity estimate, the reference at rest at ``q`` and the law's
+    state ``a(k-1) = a(k-2) = a`` (a PID's ``a(k-1) = a``), for Newton's method on the rest state."""
+    spec = _spec(controller)
+    fn = _loop_map(man, ctl, controller)
+    a, x, q = ca.SX.sym("a", 2), ca.SX.sym("x", plant.N_STATES), ca.SX.sym("q", 2)
+    gains, mu = ca.SX.sym("gains", len(spec.param_names)), ca.SX.sym("mu", len(ctl.model_error.vector()))
+    xc = ca.vertcat(x, *([a] * (spec.state_size // 2)), q, ca.DM.zeros(2))
+    _, dp = fn(xc, ca.vertcat(q, ca.DM.zeros(N_INPUTS - 2)), gains, mu)
+    ins, names = [a, x, q, gains, mu], ["a", "x", "q", "gains", "mu"]
+    return (
+        ca.Function("law_rest", ins, [dp], names, ["dp"]),
+        ca.Function("law_rest_jacobian", ins, [ca.jacobian(dp, a)], names, ["dp_a"]),
     )
 
 
@@ -421,34 +494,32 @@ def closed_loop_equilibrium(
     """
     q = check_pose(man, q)
     spec = _spec(controller)
-    gains, mu = _gains_mu(spec, man, ctl, model_error, gain_scale)
-    fn = _loop_map(man, ctl, controller)
-    a = ca.SX.sym("a", 2)
+    values, mu = _gains_mu(spec, man, ctl, model_error, gain_scale)
+    return _rest_state(man, ctl, spec, q, values, mu)
+
+
+def _rest_state(man: Manipulator, ctl: Controllers, spec: Controller, q: np.ndarray, gains, mu) -> np.ndarray:
+    """:func:`closed_loop_equilibrium` for a checked pose, the parameter vector ``gains`` and ``mu``."""
+    res, jac_a = _law_rest(man, ctl, spec)
     # the regulators deliver set point + offset: the plant rests on p_m + offset +/- Delta-p, commanded Delta-p
     x0, _, target = plant_equilibrium(man, ctl, q, offset_bar=float(mu[MU.offset("pressure_offset")]))
     copies = spec.state_size // 2  # the law's a(k-1) = a(k-2) at rest; a PID's integral a(k-1)
-    xc = ca.vertcat(ca.DM(x0), *([a] * copies), ca.DM(q), ca.DM.zeros(2))
-    u0 = ca.vertcat(ca.DM(q), ca.DM.zeros(N_INPUTS - 2))
-    _, dp = fn(xc, u0, ca.DM(gains), ca.DM(mu))
     g_jac, shift = _jacobian_point(spec, gains)
-    _, dp_j = fn(xc, u0, ca.DM(g_jac), ca.DM(mu))
-    res = ca.Function("law_rest", [a], [dp - ca.DM(target)])
-    jac_a = ca.Function("law_rest_jacobian", [a], [ca.jacobian(dp_j, a)])
     a_k = np.zeros(2)
     for _ in range(_NEWTON_STEPS):
-        r = np.asarray(res(a_k)).ravel()
+        r = np.asarray(res(a_k, x0, q, gains, mu)).ravel() - target
         if np.max(np.abs(r)) < _REST_TOL_BAR:
             break
-        a_k = a_k - np.linalg.solve(np.asarray(jac_a(a_k + shift)), r)
+        a_k = a_k - np.linalg.solve(np.asarray(jac_a(a_k + shift, x0, q, g_jac, mu)), r)
     else:
-        raise RuntimeError(f"{controller} has no rest state at q = {q.tolist()}: Newton's method did not converge")
+        raise RuntimeError(f"{spec.name} has no rest state at q = {q.tolist()}: Newton's method did not converge")
     xc0 = np.concatenate([x0, *([a_k] * copies), q, np.zeros(2)])
     f_rest = gains[spec.param_names.index("ki")] * a_k  # in the linear zone and at rest the law's output is Ki a
     limit = gains[spec.param_names.index("limit")] if "limit" in spec.param_names else math.inf
     norm = np.max(np.abs(f_rest)) if spec.law == "joint" else np.hypot(*f_rest)
     if not norm < limit:
         raise ValueError(
-            f"{controller} at q = {q.tolist()} rad needs a law output of {norm:.3g} at rest, beyond its limit "
+            f"{spec.name} at q = {q.tolist()} rad needs a law output of {norm:.3g} at rest, beyond its limit "
             f"{limit:g}: the pose is outside the controller's linear zone"
         )
     return xc0
@@ -484,28 +555,30 @@ def closed_loop_model(
     ValueError
         For an unknown controller or option, a pose outside the joint ranges or not finite, or a pose
         the controller can hold only with its law saturated.
+
+    Notes
+    -----
+    The CasADi functions (the loop map, its Jacobians, the law at rest, the plant's rest pressures)
+    are built once per arm (as the options make it), controller settings and controller, and cached
+    for 256 of these (64 drawn arms with their own settings times 4 controllers, a few MB each); the
+    pose, the gains and ``model_error`` are their inputs, so a new value of any of them builds none
+    and costs a few milliseconds.
     """
     spec = _spec(controller)
     lin = _linear_man(man, deadband, coulomb, coulomb_velocity_rad_s)
     _hysteresis_basis(np.zeros((4, 2)), spec.state_size + 4, hysteresis)  # checks the option first
-    xc0 = closed_loop_equilibrium(man, ctl, controller, q, model_error=model_error, gain_scale=gain_scale)
-    gains, mu = _gains_mu(spec, man, ctl, model_error, gain_scale)
-    fn = _loop_map(lin, ctl, controller)
-    xc, u = ca.SX.sym("xc", _linear_layout(spec).size), ca.SX.sym("u", N_INPUTS)
-    g_jac, shift = _jacobian_point(spec, gains)
-    xn, dp = fn(xc, u, ca.DM(g_jac), ca.DM(mu))
-    y = ca.vertcat(xc[plant.Q], dp)
-    jac = ca.Function(
-        "loop_linear", [xc, u], [ca.jacobian(xn, xc), ca.jacobian(xn, u), ca.jacobian(y, xc), ca.jacobian(y, u)]
-    )
+    q = check_pose(man, q)
+    values, mu = _gains_mu(spec, man, ctl, model_error, gain_scale)
+    xc0 = _rest_state(man, ctl, spec, q, values, mu)
+    g_jac, shift = _jacobian_point(spec, values)
     u0 = np.concatenate([xc0[plant.Q], np.zeros(N_INPUTS - 2)])
     at = xc0.copy()
     at[plant.N_STATES : plant.N_STATES + spec.state_size] += np.tile(shift, spec.state_size // 2)
-    A, B, C, D = (np.asarray(v) for v in jac(at, u0))
-    xn0 = np.asarray(fn(xc0, u0, gains, mu)[0])
-    _check_finite(f"the closed loop of {controller}", A, B, C, D)
+    A, B, C, D = (np.asarray(v) for v in _loop_linear(lin, ctl, spec)(at, u0, g_jac, mu))
+    xn0 = np.asarray(_loop_map(lin, ctl, spec)(xc0, u0, values, mu)[0])
+    _check_finite(f"the closed loop of {spec.name}", A, B, C, D)
     _check_rest(
-        (xn0.ravel() - xc0) / man.sampling.period_s, f"the closed loop of {controller} at q = {xc0[:2].tolist()}"
+        (xn0.ravel() - xc0) / man.sampling.period_s, f"the closed loop of {spec.name} at q = {xc0[:2].tolist()}"
     )
     U, V, kept = _hysteresis_basis(_dz_dq(lin, ctl, q), spec.state_size + 4, hysteresis)
     A, B, C, D = _reduce(A, B, C, D, U, V, hysteresis == "stiffness")
