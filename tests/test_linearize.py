@@ -486,3 +486,99 @@ def test_method2_goes_linearly_unstable_where_the_simulation_rings_up(man, ctl):
         assert (sim.damping_ratio < 0) == grows
     with pytest.raises(ValueError, match="does not bracket"):
         linearize.critical_gain(man, ctl, "method2", q, "method2.kp", 1.0, 2.0)
+
+
+# ---- the controller's parameters by name, and the cached functions --------------------------------
+
+# per controller, a parameter by name and the key of the settings that sets the same value
+GAIN_KEYS = {
+    "method1": {"kp": ("method1.kp", 300.0), "lambda_s": ("method1.lambda_s", 0.05)},
+    "method2": {"kp": ("method2.kp", 4.0), "ki": ("method2.ki", 3.0)},
+    "pid-cartesian": {"kd": ("method1.kd", 20.0)},
+    "pid-joint": {"kp": ("method2.kp", 4.0)},
+}
+
+
+@pytest.mark.parametrize("controller", sorted(GAIN_KEYS))
+def test_the_gains_option_is_the_model_of_the_settings_with_those_gains(man, ctl, controller):
+    from pbsm import params
+
+    gains = {name: value for name, (_, value) in GAIN_KEYS[controller].items()}
+    tuned = params.override(ctl, {key: value for key, value in GAIN_KEYS[controller].values()})
+    q = np.radians([40.0, -95.0])
+    by_name = linearize.closed_loop_model(man, ctl, controller, q, gains=gains)
+    by_settings = linearize.closed_loop_model(man, tuned, controller, q)
+    default = linearize.closed_loop_model(man, ctl, controller, q)
+    for m in "ABCD":
+        a, b = np.asarray(getattr(by_name, m)), np.asarray(getattr(by_settings, m))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15 * np.max(np.abs(b)))
+    assert not np.allclose(by_name.A, default.A)  # the gains do change the loop
+    np.testing.assert_allclose(
+        linearize.closed_loop_equilibrium(man, ctl, controller, q, gains=gains),
+        linearize.closed_loop_equilibrium(man, tuned, controller, q),
+        rtol=1e-12,
+        atol=1e-15,
+    )
+    # linearize passes them through, and gain_scale applies after them (to Kp, Ki, Kd)
+    np.testing.assert_array_equal(linearize.linearize(man, ctl, q, controller, gains=gains).A, by_name.A)
+    scaled = linearize.closed_loop_model(man, ctl, controller, q, gains=gains, gain_scale=0.5)
+    scaled_settings = linearize.closed_loop_model(man, tuned, controller, q, gain_scale=0.5)
+    np.testing.assert_allclose(scaled.A, scaled_settings.A, rtol=1e-12, atol=1e-15 * np.max(np.abs(scaled.A)))
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (
+            lambda m, c: linearize.closed_loop_model(m, c, "method2", POSE, gains={"kq": 1.0}),
+            r"controller 'method2' has no parameter 'kq'; its parameters: kp, ki, kd, lambda_s, limit, T_s",
+        ),
+        (
+            lambda m, c: linearize.closed_loop_equilibrium(m, c, "pid-joint", POSE, gains={"lambda_s": 0.4}),
+            r"controller 'pid-joint' has no parameter 'lambda_s'",
+        ),
+        (
+            lambda m, c: linearize.closed_loop_model(m, c, "method2", POSE, gains={"kp": math.nan}),
+            r"method2.kp = nan is not allowed",
+        ),
+        (
+            lambda m, c: linearize.linearize(m, c, POSE, "method1", gains={"ki": "2"}),
+            r"method1.ki = '2' is not allowed; it must be a number",
+        ),
+        (
+            lambda m, c: linearize.closed_loop_model(m, c, "method2", POSE, gains=[4.0]),
+            r"gains \[4.0\] is not allowed; it must map method2's parameter names",
+        ),
+        (lambda m, c: linearize.linearize(m, c, POSE, gains={"kp": 4.0}), r"gains goes with a controller"),
+        (
+            lambda m, c: linearize.critical_gain(m, c, "method2", POSE, "method2.kp", 2.0, 10.0, gains={"kp": 3.0}),
+            r"gains sets 'kp', the parameter of method2 that method2.kp changes",
+        ),
+    ],
+)
+def test_bad_gains_are_a_one_line_error_naming_them(man, ctl, call, match):
+    with pytest.raises(ValueError, match=match) as err:
+        call(man, ctl)
+    assert "\n" not in str(err.value)
+
+
+CACHED = ("_loop_map", "_loop_linear", "_law_rest", "_rest_delta_p", "_dz_dq_function")
+
+
+@pytest.mark.parametrize("controller", ["method1", "method2", "pid-joint"])
+def test_new_gains_or_a_new_pose_build_no_casadi_function(man, ctl, controller, monkeypatch):
+    first = linearize.closed_loop_model(man, ctl, controller, POSE)  # builds (or finds) what the loop needs
+    built = []
+    init = ca.Function.__init__
+
+    def counting(self, *args):
+        built.append(args[0] if args else "")
+        init(self, *args)
+
+    monkeypatch.setattr(ca.Function, "__init__", counting)
+    misses = {name: getattr(linearize, name).cache_info().misses for name in CACHED}
+    gains = {"kp": 1.5 * ctl.method1.kp if controller == "method1" else 3.0, "kd": 0.05}
+    again = linearize.closed_loop_model(man, ctl, controller, POSE + np.radians([2.0, -3.0]), gains=gains)
+    assert built == []
+    assert {name: getattr(linearize, name).cache_info().misses for name in CACHED} == misses
+    assert not np.allclose(again.A, first.A)

@@ -64,6 +64,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Mapping
 
 import casadi as ca
 import control
@@ -452,11 +453,26 @@ def _law_rest(man: Manipulator, ctl: Controllers, controller: str | Controller) 
     )
 
 
-def _gains_mu(spec: Controller, man: Manipulator, ctl: Controllers, model_error: float, gain_scale: float):
+def _gains_mu(
+    spec: Controller,
+    man: Manipulator,
+    ctl: Controllers,
+    model_error: float,
+    gain_scale: float,
+    gains: Mapping[str, float] | None = None,
+):
+    """The controller's parameter vector (:meth:`pbsm.control.controllers.Controller.parameters`: its
+    defaults from ``ctl``, then ``gains`` by name, ``Kp, Ki, Kd`` times ``gain_scale``) and the
+    model-error vector times ``model_error``; ``ValueError`` naming a bad one."""
     if not (math.isfinite(model_error) and model_error >= 0):
         raise ValueError(f"model error {model_error!r} is not allowed; it must be a finite number >= 0")
-    gains = np.asarray(controller_gains(spec, ctl, man.sampling.period_s, gain_scale))
-    return gains, np.asarray(ctl.model_error.vector(model_error))
+    if gains is not None and not isinstance(gains, Mapping):
+        raise ValueError(
+            f"gains {gains!r} is not allowed; it must map {spec.name}'s parameter names "
+            f"({', '.join(spec.param_names)}) to values"
+        )
+    values = np.asarray(controller_gains(spec, ctl, man.sampling.period_s, gain_scale, gains))
+    return values, np.asarray(ctl.model_error.vector(model_error))
 
 
 _NEWTON_STEPS = 20  # the commands are affine in a (joint laws) or nearly so (eq. 16): a few steps suffice
@@ -484,17 +500,43 @@ def _jacobian_point(spec: Controller, gains: np.ndarray) -> tuple[np.ndarray, np
 
 
 def closed_loop_equilibrium(
-    man: Manipulator, ctl: Controllers, controller: str, q, *, model_error: float = 1.0, gain_scale: float = 1.0
+    man: Manipulator,
+    ctl: Controllers,
+    controller: str,
+    q,
+    *,
+    model_error: float = 1.0,
+    gain_scale: float = 1.0,
+    gains: Mapping[str, float] | None = None,
 ) -> np.ndarray:
     """The closed-loop state (20, layout of :func:`pbsm.scenarios.simulate.closed_loop_step`) at rest at ``q``.
 
     The plant rests on the pressures that hold it (with the regulators' offset ``mu[9]``); the law's
     state ``a(k-1) = a(k-2)`` is found by Newton's method so that the controller, with its model error,
-    commands them.  Raises ``ValueError`` when that needs the law outside its linear zone.
+    commands them.
+
+    Parameters
+    ----------
+    man, ctl : the plant's and the controllers' parameter sets.
+    controller : the controller's name (method1, method2, pid-cartesian, pid-joint, or another that
+        declares its law).
+    q : the pose (2 joint angles, rad), inside the joint ranges.
+    model_error : the factor on the model-error vector of ``ctl`` (0: the exact model).
+    gain_scale : the factor on ``Kp, Ki, Kd``.
+    gains : the controller's parameters by name (``{"kp": 4.0}``), in place of the values of ``ctl``,
+        as :meth:`pbsm.control.controllers.Controller.parameters` takes them (``gain_scale`` applies
+        after).  They are an input of the cached CasADi functions: a new value builds none.
+
+    Raises
+    ------
+    ValueError
+        For a pose outside the joint ranges, an unknown controller, a bad ``model_error`` or
+        ``gain_scale``, a parameter name in ``gains`` the controller does not have or a value it refuses
+        (named), or when holding the pose needs the law outside its linear zone.
     """
     q = check_pose(man, q)
     spec = _spec(controller)
-    values, mu = _gains_mu(spec, man, ctl, model_error, gain_scale)
+    values, mu = _gains_mu(spec, man, ctl, model_error, gain_scale, gains)
     return _rest_state(man, ctl, spec, q, values, mu)
 
 
@@ -537,6 +579,7 @@ def closed_loop_model(
     coulomb_velocity_rad_s: float | None = None,
     model_error: float = 1.0,
     gain_scale: float = 1.0,
+    gains: Mapping[str, float] | None = None,
 ):
     """The sampled closed loop of ``controller`` linearised at rest at pose ``q`` (rad), period ``T``.
 
@@ -550,25 +593,46 @@ def closed_loop_model(
     ``z`` unless ``hysteresis="integrator"``.  ``deadband``, ``hysteresis``, ``coulomb`` and
     ``coulomb_velocity_rad_s``: see the module docstring.
 
+    Parameters
+    ----------
+    man, ctl : the plant's and the controllers' parameter sets.
+    controller : the controller's name (method1, method2, pid-cartesian, pid-joint, or another that
+        declares its law).
+    q : the pose (2 joint angles, rad), inside the joint ranges.
+    deadband, hysteresis, coulomb, coulomb_velocity_rad_s : how the plant's non-smooth parts enter
+        (the module docstring).
+    model_error : the factor on the model-error vector of ``ctl`` (0: the exact model).
+    gain_scale : the factor on ``Kp, Ki, Kd``.
+    gains : the controller's parameters by name (``{"kp": 4.0}``), in place of the values of ``ctl``,
+        as :meth:`pbsm.control.controllers.Controller.parameters` takes them (``gain_scale`` applies
+        after): the same model as ``ctl`` with those values set (for method 2, ``{"kp": 4.0}`` is
+        ``method2.kp = 4``).
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete, ``dt = T``.
+
     Raises
     ------
     ValueError
-        For an unknown controller or option, a pose outside the joint ranges or not finite, or a pose
-        the controller can hold only with its law saturated.
+        For an unknown controller or option, a pose outside the joint ranges or not finite, a parameter
+        name in ``gains`` the controller does not have or a value it refuses (named), or a pose the
+        controller can hold only with its law saturated.
 
     Notes
     -----
     The CasADi functions (the loop map, its Jacobians, the law at rest, the plant's rest pressures)
     are built once per arm (as the options make it), controller settings and controller, and cached
     for 256 of these (64 drawn arms with their own settings times 4 controllers, a few MB each); the
-    pose, the gains and ``model_error`` are their inputs, so a new value of any of them builds none
-    and costs a few milliseconds.
+    pose, ``gains``, ``gain_scale`` and ``model_error`` are their inputs, so a new value of any of them
+    builds none and costs a few milliseconds.
     """
     spec = _spec(controller)
     lin = _linear_man(man, deadband, coulomb, coulomb_velocity_rad_s)
     _hysteresis_basis(np.zeros((4, 2)), spec.state_size + 4, hysteresis)  # checks the option first
     q = check_pose(man, q)
-    values, mu = _gains_mu(spec, man, ctl, model_error, gain_scale)
+    values, mu = _gains_mu(spec, man, ctl, model_error, gain_scale, gains)
     xc0 = _rest_state(man, ctl, spec, q, values, mu)
     g_jac, shift = _jacobian_point(spec, values)
     u0 = np.concatenate([xc0[plant.Q], np.zeros(N_INPUTS - 2)])
@@ -680,6 +744,7 @@ def small_step(
     coulomb: str = "none",
     coulomb_velocity_rad_s: float | None = None,
     gain_scale: float = 1.0,
+    gains: Mapping[str, float] | None = None,
 ):
     """A small step of the desired angle of ``joint`` at ``t = 0`` from rest: the linear prediction of
     :func:`closed_loop_model` and the simulated closed loop (:func:`pbsm.scenarios.simulate.closed_loop_step`).
@@ -687,6 +752,8 @@ def small_step(
     The pose ``q`` is first moved to the nearest encoder count, where the encoder reads it exactly and
     the simulated loop is at rest too.  Returns ``(q0, t, q_linear, q_simulated)``: that pose, the
     times and the joint angles as deviations from it (``N x 2``, rad; sample ``k`` at ``t = k T``).
+    ``model_error``, ``gain_scale`` and ``gains`` (the controller's parameters by name) apply to both,
+    the options of the plant to the linear model (see :func:`closed_loop_model`).
     """
     if joint not in (1, 2):
         raise ValueError(f"joint {joint!r} is not allowed; it must be 1 or 2")
@@ -698,19 +765,20 @@ def small_step(
     options = dict(
         deadband=deadband, hysteresis=hysteresis, coulomb=coulomb, coulomb_velocity_rad_s=coulomb_velocity_rad_s
     )
-    cl = closed_loop_model(man, ctl, controller, q0, model_error=model_error, gain_scale=gain_scale, **options)
+    loop = dict(model_error=model_error, gain_scale=gain_scale, gains=gains)
+    cl = closed_loop_model(man, ctl, controller, q0, **loop, **options)
     u = np.zeros((N_INPUTS, n))
     u[joint - 1] = amplitude_rad
     t = T * np.arange(n)
     q_lin = control.forced_response(cl, t, u).outputs[:2].T
     # the nonlinear loop from the same rest state; its encoder reads the previous angles q0
-    xc0 = closed_loop_equilibrium(man, ctl, controller, q0, model_error=model_error, gain_scale=gain_scale)
+    xc0 = closed_loop_equilibrium(man, ctl, controller, q0, **loop)
     q_d = np.tile(q0, (n, 1))
     q_d[:, joint - 1] += amplitude_rad
     r_d = np.asarray(arm.forward_kinematics(man.arm).map(n)(q_d.T)).T
     ref = np.vstack([q_d.T, np.zeros((2, n)), r_d.T, np.zeros((2, n))])
-    gains, mu = _gains_mu(_spec(controller), man, ctl, model_error, gain_scale)
-    xs = _simulated_loop(man, ctl, _spec(controller), xc0, ref, gains, mu)
+    values, mu = _gains_mu(_spec(controller), man, ctl, model_error, gain_scale, gains)
+    xs = _simulated_loop(man, ctl, _spec(controller), xc0, ref, values, mu)
     xs = np.column_stack([xc0, np.asarray(xs)[:, :-1]])
     if not np.all(np.isfinite(xs)):
         raise RuntimeError("the simulated step went non-finite")
@@ -788,7 +856,8 @@ def small_step_check(
     """The linear model's small step against the simulated one (:func:`small_step`), judged by
     :func:`step_agreement`: does :func:`closed_loop_model` predict how the simulated arm moves?
 
-    ``options`` go to :func:`small_step` (``coulomb``, ``deadband``, ``hysteresis``, ``model_error``).
+    ``options`` go to :func:`small_step` (``coulomb``, ``deadband``, ``hysteresis``, ``model_error``,
+    ``gain_scale``, ``gains``).
     """
     _, _, q_lin, q_sim = small_step(man, ctl, controller, q, joint, amplitude_rad, duration_s, **options)
     return step_agreement(q_lin, q_sim, amplitude_rad)
@@ -837,17 +906,28 @@ def critical_gain(
     """The value of the controller setting ``key`` at which the linear closed loop at ``q`` loses stability.
 
     ``key`` is a dotted key of ``models/controllers.toml`` (``"method2.kp"``), applied with
-    :func:`pbsm.params.apply_overrides`; the loop is :func:`closed_loop_model` with ``options``.  The
+    :func:`pbsm.params.apply_overrides`; the loop is :func:`closed_loop_model` with ``options``
+    (``gains`` among them: the other parameters, by name, at which the crossing is sought).  The
     crossing of the spectral radius through 1 is bracketed by ``[lo, hi]`` (stable at ``lo``, unstable
     at ``hi``) and found by ``scipy.optimize.brentq`` to ``xtol`` (the setting's unit).
 
     Raises
     ------
     ValueError
-        When ``[lo, hi]`` does not bracket a loss of stability.
+        When ``[lo, hi]`` does not bracket a loss of stability, or ``gains`` sets a parameter that
+        ``key`` changes (which would hide it).
     """
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise ValueError(f"[lo, hi] = [{lo!r}, {hi!r}] is not allowed; it must be a finite interval, lo < hi")
+    gains = options.get("gains")
+    if isinstance(gains, Mapping) and gains:
+        spec, T = _spec(controller), man.sampling.period_s
+        ends = [spec.parameters(params.apply_overrides({key: v}, man, ctl).ctl, T) for v in (lo, hi)]
+        hidden = [n for n, a, b in zip(spec.param_names, *ends, strict=True) if a != b and n in gains]
+        if hidden:
+            raise ValueError(
+                f"gains sets {hidden[0]!r}, the parameter of {spec.name} that {key} changes; leave it out of gains"
+            )
 
     def margin(value: float) -> float:
         sets = params.apply_overrides({key: value}, man, ctl)
@@ -912,6 +992,8 @@ def mode_ringing(
     *,
     min_hz: float = LEAST_DAMPED_MIN_HZ,
     model_error: float = 1.0,
+    gain_scale: float = 1.0,
+    gains: Mapping[str, float] | None = None,
     **options,
 ):
     """The least-damped mode of :func:`linearize` at ``q`` set ringing, in the linear model and the simulation.
@@ -923,8 +1005,9 @@ def mode_ringing(
     reference at rest (:func:`pbsm.scenarios.simulate.closed_loop_step`, from the rest state of
     :func:`closed_loop_equilibrium` at ``q`` moved to the nearest encoder count).  The linear model
     rings in that mode alone; what the simulated arm does besides (other modes, a changed frequency or
-    damping) is the part of the plant the linear model leaves out.  ``options`` go to
-    :func:`plant_model` or :func:`closed_loop_model`.
+    damping) is the part of the plant the linear model leaves out.  ``model_error``, ``gain_scale`` and
+    ``gains`` (the controller's parameters by name) apply to the closed loop's model and simulation
+    alike; ``options`` go to :func:`plant_model` or :func:`closed_loop_model`.
 
     Returns
     -------
@@ -932,6 +1015,8 @@ def mode_ringing(
     """
     if not (math.isfinite(amplitude_rad) and amplitude_rad > 0 and math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"amplitude {amplitude_rad!r} rad and duration {duration_s!r} s must be finite and > 0")
+    if controller is None and (gains is not None or gain_scale != 1.0):
+        raise ValueError("gains and gain_scale go with a controller; the plant (controller=None) has none")
     hysteresis = options.get("hysteresis", "stiffness")
     T = man.sampling.period_s
     n = int(round(duration_s / T))
@@ -950,16 +1035,17 @@ def mode_ringing(
         law_peak, clipped = math.nan, False
     else:
         q0 = np.asarray(simulate.quantize(man, check_pose(man, q)), dtype=float)
-        sys = closed_loop_model(man, ctl, controller, q0, model_error=model_error, **options)
+        loop = dict(model_error=model_error, gain_scale=gain_scale, gains=gains)
+        sys = closed_loop_model(man, ctl, controller, q0, **loop, **options)
         x_r, f_hz, zeta = _mode_state(sys, amplitude_rad, min_hz)
         q_lin = control.initial_response(sys, t, x_r).outputs[:2].T
-        xc0 = closed_loop_equilibrium(man, ctl, controller, q0, model_error=model_error)
+        xc0 = closed_loop_equilibrium(man, ctl, controller, q0, **loop)
         _, V, _ = _hysteresis_basis(_dz_dq(man, ctl, q0), _spec(controller).state_size + 4, hysteresis)
         r_d = np.asarray(arm.forward_kinematics(man.arm)(q0)).ravel()
         ref = np.tile(np.concatenate([q0, [0.0, 0.0], r_d, [0.0, 0.0]])[:, None], (1, n - 1))
-        gains, mu = _gains_mu(_spec(controller), man, ctl, model_error, 1.0)
+        values, mu = _gains_mu(_spec(controller), man, ctl, model_error, gain_scale, gains)
         start = xc0 + V @ x_r
-        xs, ys = _simulated_loop(man, ctl, _spec(controller), start, ref, gains, mu, outputs=True)
+        xs, ys = _simulated_loop(man, ctl, _spec(controller), start, ref, values, mu, outputs=True)
         q_sim = np.column_stack([start, xs])[plant.Q].T - q0
         y = simulate.Y.split(ys)
         law_peak, clipped = float(np.max(np.abs(y["law"]))), bool(np.any(y["saturated"] > 0))
@@ -984,14 +1070,23 @@ def linearize(
     controller : None for the continuous plant (:func:`plant_model`); a controller's name for its
         sampled closed loop in its linear zone, period ``T`` (:func:`closed_loop_model`).
     **options : ``deadband``, ``hysteresis``, ``coulomb``, ``coulomb_velocity_rad_s`` (both; see the
-        module docstring: by default Coulomb friction is left out), ``model_error``, ``gain_scale``
-        (closed loop).
+        module docstring: by default Coulomb friction is left out), ``model_error``, ``gain_scale`` and
+        ``gains`` (the controller's parameters by name, ``{"kp": 4.0}``; closed loop only).
 
     Returns
     -------
     control.StateSpace
         Continuous for the plant, discrete (``dt = T``) for the closed loop.
+
+    Raises
+    ------
+    ValueError
+        As :func:`plant_model` or :func:`closed_loop_model` do, and for a closed-loop option given for
+        the plant.
     """
     if controller is None:
+        loop_only = [k for k in ("model_error", "gain_scale", "gains") if k in options]
+        if loop_only:
+            raise ValueError(f"{loop_only[0]} goes with a controller; the plant (controller=None) has none")
         return plant_model(man, ctl, q, **options)
     return closed_loop_model(man, ctl, controller, q, **options)
