@@ -85,6 +85,8 @@ __all__ = [
     "draw_arms",
     "Job",
     "run_jobs",
+    "fault_rows",
+    "diverged_run",
     "ensemble_evidence",
     "wilson_interval",
     "N_DUMMY",
@@ -269,32 +271,60 @@ def run_jobs(
     width: int = 64,
     threads: int = 2,
     reduce: Callable | None = None,
+    diverged: Callable | None = None,
 ) -> list:
     """Run every job over the reference ``ref`` through the parametric closed loop, in blocks of ``width``.
 
     ``man`` is the nominal set the function is built from (its estimates ``keys`` become
     ``theta``); each job's arm gives its own initial state (at rest on ``ref.q_d[0]`` on the
-    pressures that hold it, or ``ref.x0``) and its own supply limit.  Returns one
-    :class:`pbsm.scenarios.simulate.Result` per job, or ``reduce(job, result)`` when given (so that the
-    time series of a block are dropped once reduced).
+    pressures that hold it, or ``ref.x0``) and its own supply limit.  A reference with a fault schedule
+    (:func:`pbsm.scenarios.faults.fault_reference`) runs its fault over each arm's healthy inputs
+    (:func:`fault_rows`; compiled loops only).  Returns one :class:`pbsm.scenarios.simulate.Result` per
+    job, or ``reduce(job, result)`` when given (so that the time series of a block are dropped once
+    reduced); a run that goes non-finite raises, or gives ``diverged(job)`` in its place when given
+    (the gain synthesis, for which a diverging candidate is an answer, not an error).
 
     Raises
     ------
     ValueError
-        If a run goes non-finite (naming its arm) or a reference carries faults.
+        If a run goes non-finite (naming its arm) and ``diverged`` is not given, or a reference with
+        faults meets the virtual machine's mapped chunk.
     """
     controller = get_controller(controller)
-    if ref.fault is not None:
-        raise ValueError("the ensemble runs the paper's experiments; a fault reference is not one of them")
     width = _width(width, len(jobs), threads)
     run = _runner(man, ctl, controller, tuple(keys), width, threads)
+    if ref.fault is not None and not isinstance(run, ChunkRunner):
+        raise ValueError("a fault reference runs in the ensembles through the compiled loop only, not the VM's chunk")
     refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
     out = []
     for start in range(0, len(jobs), width):
         out += _run_block(
-            run, ctl, controller, ref, refs, hands, list(jobs[start : start + width]), width, reduce, threads
+            run,
+            ctl,
+            controller,
+            ref,
+            refs,
+            hands,
+            list(jobs[start : start + width]),
+            width,
+            reduce,
+            threads,
+            diverged,
+            man,
         )
     return out
+
+
+def fault_rows(ref, nominal: Manipulator, arm: Manipulator) -> np.ndarray:
+    """The fault inputs of ``ref`` on ``arm``: the arm's healthy inputs
+    (:func:`pbsm.scenarios.simulate.nominal_faults`), with the columns where the schedule of ``ref``
+    (built on ``nominal``) departs from ``nominal``'s healthy inputs taken from the schedule: the fault
+    itself, on the arm's own supply limit and the rest of its healthy inputs."""
+    healthy = nominal_faults(nominal, 1)[0]
+    faulted = np.any(ref.fault != healthy, axis=0)
+    rows = np.tile(nominal_faults(arm, 1)[0], (len(ref), 1))
+    rows[:, faulted] = ref.fault[:, faulted]
+    return np.ascontiguousarray(rows)
 
 
 def _diverged(controller, job) -> ValueError:
@@ -304,9 +334,12 @@ def _diverged(controller, job) -> ValueError:
     )
 
 
-def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int, reduce) -> list:
+def _run_whole(
+    run: ChunkRunner, ctl, controller, ref, block: list, threads: int, reduce, diverged=None, nominal=None
+) -> list:
     """The results (or ``reduce(job, result)``) of the jobs of a block, each one call of the compiled loop
-    over the whole run (its arm, gains and model error held), ``threads`` at a time."""
+    over the whole run (its arm, gains and model error held), ``threads`` at a time (``diverged``: see
+    :func:`run_jobs`; ``nominal``: the parameter set ``ref`` was built on, for a fault schedule)."""
     n = len(ref)
     refs, hands = reference_rows(ref, n, ref.packed())
     # each arm's first state and supply limit here, not on the threads: their builders share caches
@@ -316,7 +349,7 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
             initial_state(job.man, job.ctl or ctl, ref.q_d[0], controller)
             if ref.x0 is None
             else initial_state_from(job.man, ref.x0, controller),
-            nominal_faults(job.man, 1),
+            nominal_faults(job.man, 1) if ref.fault is None else fault_rows(ref, nominal or job.man, job.man),
         )
         for job in block
     ]
@@ -326,9 +359,12 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
         gains, mu, theta = (np.ascontiguousarray(v, dtype=float) for v in (job.gains, job.mu, job.theta))
         states, y, status = _iterate(run, refs, hands, fault, x0, gains, mu, theta=theta)
         if status != 0 and not (np.all(np.isfinite(states)) and np.all(np.isfinite(y))):
+            if diverged is not None:
+                return diverged(job)
             raise _diverged(controller, job)
         meta = {**job.meta, "arm": job.arm}
-        res = _result(controller, ref, states[:n], y, job.gains, job.mu, np.tile(fault[0], (n, 1)), meta, status)
+        rows = fault if len(fault) == n else np.tile(fault[0], (n, 1))
+        res = _result(controller, ref, states[:n], y, job.gains, job.mu, rows, meta, status)
         return res if reduce is None else reduce(job, res)
 
     if threads == 1 or len(block) == 1:
@@ -337,10 +373,23 @@ def _run_whole(run: ChunkRunner, ctl, controller, ref, block: list, threads: int
         return list(pool.map(one, range(len(block))))
 
 
-def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, reduce, threads: int = 1) -> list:
+def _run_block(
+    run,
+    ctl,
+    controller,
+    ref,
+    refs,
+    hands,
+    block: list,
+    width: int,
+    reduce,
+    threads: int = 1,
+    diverged=None,
+    nominal=None,
+) -> list:
     """The results (or ``reduce(job, result)``) of the jobs of one block of at most ``width`` runs."""
     if isinstance(run, ChunkRunner):
-        return _run_whole(run, ctl, controller, ref, block, threads, reduce)
+        return _run_whole(run, ctl, controller, ref, block, threads, reduce, diverged, nominal)
     n = len(ref)
     n_pad = refs.shape[1]
     count = len(block)
@@ -371,6 +420,9 @@ def _run_block(run, ctl, controller, ref, refs, hands, block: list, width: int, 
     out = []
     for b, job in enumerate(block[:count]):
         if not (np.all(np.isfinite(states[b, :, : n + 1])) and np.all(np.isfinite(y[b, :, :n]))):
+            if diverged is not None:
+                out.append(diverged(job))
+                continue
             raise _diverged(controller, job)
         res = _result(
             controller,
@@ -404,14 +456,21 @@ def _reduce(exp: Experiments, job: Job, res) -> object:
     return experiments.compute_metrics(res, exp)["rms_error_mm"]
 
 
-def _block_task(shared: _Shared, ref, controller: str, block: list, width: int) -> list:
+def diverged_run(job: Job) -> None:
+    """What :func:`run_jobs` gives for a run that went non-finite when asked not to raise: ``None``."""
+    return None
+
+
+def _block_task(shared: _Shared, ref, controller: str, block: list, width: int, diverged=None) -> list:
     """One Dask task: a block of runs of one controller and experiment, reduced (runs on a worker,
     whose compiled loop for the controller is built or loaded once)."""
     ctrl = get_controller(controller)
     run = _runner(shared.man, shared.ctl, ctrl, shared.keys, width, shared.threads)
     refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
     reduce = functools.partial(_reduce, shared.exp)
-    return _run_block(run, shared.ctl, ctrl, ref, refs, hands, block, width, reduce, shared.threads)
+    return _run_block(
+        run, shared.ctl, ctrl, ref, refs, hands, block, width, reduce, shared.threads, diverged, shared.man
+    )
 
 
 def _meta(experiment: str, period_s, gain_scale: float = 1.0, model_error: float = 1.0) -> dict:
@@ -513,17 +572,21 @@ def ensemble_evidence(
     return list(zip(records, sweeps, strict=True))
 
 
-def _on_client(client, man, ctl, exp, keys, budget: Budget, tasks, progress) -> dict:
+def _on_client(client, man, ctl, exp, keys, budget: Budget, tasks, progress, references=None, diverged=None) -> dict:
     """The reduced results of every task's jobs, ``{(controller, experiment, period): [...]}``, computed
-    as one Dask task per block of runs (the blocks of :func:`run_jobs`, so the results are its own)."""
+    as one Dask task per block of runs (the blocks of :func:`run_jobs`, so the results are its own).
+    ``references`` maps a task's ``(experiment, period)`` to its reference where it is not
+    :func:`pbsm.scenarios.experiments.reference` of them (a fault's); ``diverged`` as for :func:`run_jobs`
+    (a function Dask can send: :func:`diverged_run`)."""
     shared = client.scatter(_Shared(man, ctl, exp, keys, budget.threads), broadcast=True)
     futures, where = [], []
     for ctrl, e, p, jobs in tasks:
-        ref = client.scatter(experiments.reference(e, man, exp, p), broadcast=True)
+        given = (references or {}).get((e, p))
+        ref = client.scatter(experiments.reference(e, man, exp, p) if given is None else given, broadcast=True)
         width = _width(budget.width, len(jobs), budget.threads)
         for start in range(0, len(jobs), width):
             block = list(jobs[start : start + width])
-            futures.append(client.submit(_block_task, shared, ref, ctrl.name, block, width, pure=False))
+            futures.append(client.submit(_block_task, shared, ref, ctrl.name, block, width, diverged, pure=False))
             where.append((ctrl.name, e, p))
     from pbsm.scenarios.distributed import Completed
 
