@@ -44,6 +44,8 @@ __all__ = [
     "Manipulator",
     "Method1Gains",
     "Method2Gains",
+    "PIDCartesianGains",
+    "PIDJointGains",
     "DeltaP",
     "Estimation",
     "PIDBaseline",
@@ -60,9 +62,19 @@ __all__ = [
     "PointMassStudy",
     "ModelChecks",
     "Experiments",
+    "TuningObjective",
+    "TuningConstraints",
+    "TuningEnsemble",
+    "TuningOptimiser",
+    "Method1Search",
+    "Method2Search",
+    "PIDCartesianSearch",
+    "PIDJointSearch",
+    "Tuning",
     "load_manipulator",
     "load_controllers",
     "load_experiments",
+    "load_tuning",
     "provenance_table",
     "ParameterSets",
     "override",
@@ -75,7 +87,7 @@ __all__ = [
 
 # models/ of the source tree (editable install) or of the installed package
 MODELS_DIR = Path(str(importlib.resources.files("pbsm.models")))
-SOURCES = ("paper", "derived", "estimate", "user")
+SOURCES = ("paper", "derived", "estimate", "user", "tuned")
 DISTRIBUTIONS = ("uniform", "log-uniform")
 _LEAF_KEYS = {"value", "unit", "source", "note"}
 _RANGE_KEYS = {"range", "distribution"}
@@ -235,6 +247,30 @@ class Method2Gains(_GainVector):
     limit: float = _q("bar", 0.0, _INF, lo_open=True)
 
 
+class _PIDGainVector:
+    def gains(self, period_s: float) -> list[float]:
+        """The PID's gain vector ``[Kp, Ki, Kd, T]``."""
+        return [self.kp, self.ki, self.kd, period_s]
+
+
+@dataclass(frozen=True)
+class PIDCartesianGains(_PIDGainVector):
+    """The Cartesian PID baseline's gains (Fig. 8): Table I (a)'s Kp, Ki, Kd unless tuned."""
+
+    kp: float = _q("N/m", 0.0, 1e6)
+    ki: float = _q("N/(m s)", 0.0, 1e6)
+    kd: float = _q("N s/m", 0.0, 1e6)
+
+
+@dataclass(frozen=True)
+class PIDJointGains(_PIDGainVector):
+    """The joint PID baseline's gains on Delta-p: Table I (b)'s Kp, Ki, Kd unless tuned."""
+
+    kp: float = _q("bar/rad", 0.0, 1e3)
+    ki: float = _q("bar/(rad s)", 0.0, 1e3)
+    kd: float = _q("bar s/rad", 0.0, 1e3)
+
+
 @dataclass(frozen=True)
 class DeltaP:
     """The Delta-p approach: mean pressure and the guard of the torque-to-Delta-p division."""
@@ -329,6 +365,8 @@ class Controllers:
 
     method1: Method1Gains
     method2: Method2Gains
+    pid_cartesian: PIDCartesianGains
+    pid_joint: PIDJointGains
     delta_p: DeltaP
     estimation: Estimation
     pid: PIDBaseline
@@ -488,6 +526,119 @@ class Experiments:
     point_mass: PointMassStudy
     model_checks: ModelChecks
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+
+
+# --------------------------------------------------------------------------- gain synthesis
+@dataclass(frozen=True)
+class TuningObjective:
+    """What ``pbsm tune`` minimises: a percentile over the ensemble of the circles' RMS tip error."""
+
+    percentile: float = _q("%", 50.0, 100.0)
+
+
+@dataclass(frozen=True)
+class TuningConstraints:
+    """The safety constraints of ``pbsm tune``, on every arm of the ensemble."""
+
+    recovery_time_constant_s: float = _q("s", 0.0, 100.0, lo_open=True)
+    saturation_max_fraction: float = _q("1", 0.0, 1.0)
+    damping_min: float = _q("1", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class TuningEnsemble:
+    """The arms ``pbsm tune`` tunes on, and the held-out arms it is checked on."""
+
+    plants: int = _q("1", 1, 4096)
+    seed: int = _q("1", 0, 2**31 - 1)
+    held_out_seed: int = _q("1", 0, 2**31 - 1)
+    held_out_plants: int = _q("1", 1, 4096)
+
+
+@dataclass(frozen=True)
+class TuningOptimiser:
+    """CMA-ES (``cma``) as ``pbsm tune`` runs it, in the unit cube of the log-scaled bounds."""
+
+    budget: int = _q("1", 1, 10**6)
+    sigma0: float = _q("1", 0.0, 1.0, lo_open=True)
+    max_hours: float = _q("h", 0.0, 1000.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Method1Search:
+    """The bounds of method 1's tunable gains."""
+
+    kp_low: float = _q("N/m", 0.0, 1e6, lo_open=True)
+    kp_high: float = _q("N/m", 0.0, 1e6, lo_open=True)
+    ki_low: float = _q("N/(m s)", 0.0, 1e6, lo_open=True)
+    ki_high: float = _q("N/(m s)", 0.0, 1e6, lo_open=True)
+    kd_low: float = _q("N s/m", 0.0, 1e6, lo_open=True)
+    kd_high: float = _q("N s/m", 0.0, 1e6, lo_open=True)
+    lambda_s_low: float = _q("s", 0.0, 100.0, lo_open=True)
+    lambda_s_high: float = _q("s", 0.0, 100.0, lo_open=True)
+    limit_low: float = _q("N", 0.0, 1e6, lo_open=True)
+    limit_high: float = _q("N", 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Method2Search:
+    """The bounds of method 2's tunable gains."""
+
+    kp_low: float = _q("bar/rad", 0.0, 1e3, lo_open=True)
+    kp_high: float = _q("bar/rad", 0.0, 1e3, lo_open=True)
+    ki_low: float = _q("bar/(rad s)", 0.0, 1e3, lo_open=True)
+    ki_high: float = _q("bar/(rad s)", 0.0, 1e3, lo_open=True)
+    kd_low: float = _q("bar s/rad", 0.0, 1e3, lo_open=True)
+    kd_high: float = _q("bar s/rad", 0.0, 1e3, lo_open=True)
+    lambda_s_low: float = _q("s", 0.0, 100.0, lo_open=True)
+    lambda_s_high: float = _q("s", 0.0, 100.0, lo_open=True)
+    limit_low: float = _q("bar", 0.0, 100.0, lo_open=True)
+    limit_high: float = _q("bar", 0.0, 100.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PIDCartesianSearch:
+    """The bounds of the Cartesian PID's tunable gains."""
+
+    kp_low: float = _q("N/m", 0.0, 1e6, lo_open=True)
+    kp_high: float = _q("N/m", 0.0, 1e6, lo_open=True)
+    ki_low: float = _q("N/(m s)", 0.0, 1e6, lo_open=True)
+    ki_high: float = _q("N/(m s)", 0.0, 1e6, lo_open=True)
+    kd_low: float = _q("N s/m", 0.0, 1e6, lo_open=True)
+    kd_high: float = _q("N s/m", 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PIDJointSearch:
+    """The bounds of the joint PID's tunable gains."""
+
+    kp_low: float = _q("bar/rad", 0.0, 1e3, lo_open=True)
+    kp_high: float = _q("bar/rad", 0.0, 1e3, lo_open=True)
+    ki_low: float = _q("bar/(rad s)", 0.0, 1e3, lo_open=True)
+    ki_high: float = _q("bar/(rad s)", 0.0, 1e3, lo_open=True)
+    kd_low: float = _q("bar s/rad", 0.0, 1e3, lo_open=True)
+    kd_high: float = _q("bar s/rad", 0.0, 1e3, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Gain synthesis (``models/tuning.toml``): objective, constraints, ensembles, optimiser, search bounds."""
+
+    objective: TuningObjective
+    constraints: TuningConstraints
+    ensemble: TuningEnsemble
+    optimiser: TuningOptimiser
+    method1: Method1Search
+    method2: Method2Search
+    pid_cartesian: PIDCartesianSearch
+    pid_joint: PIDJointSearch
+    provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+
+    def bounds(self, table: str) -> dict[str, tuple[float, float]]:
+        """``{name: (low, high)}`` of the search table ``table`` (``"method2"``)."""
+        search = getattr(self, table)
+        names = [f.name[: -len("_low")] for f in dataclasses.fields(search) if f.name.endswith("_low")]
+        return {n: (getattr(search, n + "_low"), getattr(search, n + "_high")) for n in names}
 
 
 # --------------------------------------------------------------------------- loading
@@ -710,6 +861,20 @@ def load_controllers(path: Path | str | None = None) -> Controllers:
     return ctl
 
 
+def _check_tuning(file: Path | str, tun: Tuning) -> None:
+    for table in ("method1", "method2", "pid_cartesian", "pid_joint"):
+        for name, (lo, hi) in tun.bounds(table).items():
+            if not lo < hi:
+                _fail(file, f"{table}.{name}_low", f"{lo!r} must be below {table}.{name}_high ({hi!r})")
+
+
+def load_tuning(path: Path | str | None = None) -> Tuning:
+    """Read and validate the gain-synthesis settings (default ``models/tuning.toml``)."""
+    tun, file = _load(Tuning, path, "tuning.toml")
+    _check_tuning(file, tun)
+    return tun
+
+
 def load_experiments(path: Path | str | None = None) -> Experiments:
     """Read and validate the experiment definitions (default ``models/experiments.toml``)."""
     exp, file = _load(Experiments, path, "experiments.toml")
@@ -757,7 +922,7 @@ def estimates(params: Manipulator | Controllers | Experiments) -> list[dict]:
     ]
 
 
-_CHECKS = {Manipulator: _check_manipulator, Experiments: _check_experiments}
+_CHECKS = {Manipulator: _check_manipulator, Experiments: _check_experiments, Tuning: _check_tuning}
 
 
 def with_values(params: Manipulator | Controllers | Experiments, values: dict) -> Any:
@@ -820,7 +985,12 @@ def _plain(value: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- overrides
-_DEFAULT_FILES = {Manipulator: "manipulator.toml", Controllers: "controllers.toml", Experiments: "experiments.toml"}
+_DEFAULT_FILES = {
+    Manipulator: "manipulator.toml",
+    Controllers: "controllers.toml",
+    Experiments: "experiments.toml",
+    Tuning: "tuning.toml",
+}
 
 
 def _raw(params: Manipulator | Controllers | Experiments) -> dict:

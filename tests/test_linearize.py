@@ -494,8 +494,8 @@ def test_method2_goes_linearly_unstable_where_the_simulation_rings_up(man, ctl):
 GAIN_KEYS = {
     "method1": {"kp": ("method1.kp", 300.0), "lambda_s": ("method1.lambda_s", 0.05)},
     "method2": {"kp": ("method2.kp", 4.0), "ki": ("method2.ki", 3.0)},
-    "pid-cartesian": {"kd": ("method1.kd", 20.0)},
-    "pid-joint": {"kp": ("method2.kp", 4.0)},
+    "pid-cartesian": {"kd": ("pid_cartesian.kd", 20.0)},
+    "pid-joint": {"kp": ("pid_joint.kp", 4.0)},
 }
 
 

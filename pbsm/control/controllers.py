@@ -270,6 +270,11 @@ class Controller:
         gains ``[Kp, Ki, Kd, T]``): on the tip (the law's radial clip, eq. 12) or per joint (eq. 21); at
         rest in the linear zone their output is ``Ki a(k-1)``.  Analyses that need the law's structure
         (:mod:`pbsm.scenarios.linearize`) read it.
+    tunable : mapping or callable, optional
+        The parameters the gain synthesis (``pbsm tune``, :mod:`pbsm.synthesis`) may tune and their
+        bounds, ``{name: (low, high)}`` (searched on a log scale where ``low > 0``, linearly otherwise),
+        or a function of the tuning settings (:class:`pbsm.params.Tuning`) returning one: the paper's
+        controllers read theirs from ``models/tuning.toml``.  Empty: nothing to tune.
     """
 
     name: str
@@ -280,6 +285,7 @@ class Controller:
     description: str = ""
     check: Callable | None = None
     law: str | None = None
+    tunable: object = field(default=(), compare=False)
 
     def __post_init__(self):
         if not (isinstance(self.name, str) and _NAME.match(self.name)):
@@ -309,6 +315,42 @@ class Controller:
                     f"controller {self.name!r}: {len(values)} defaults for {len(names)} parameters {names!r}"
                 )
             object.__setattr__(self, "defaults", values)
+        if not callable(self.tunable):
+            object.__setattr__(self, "tunable", self._checked_bounds(self.tunable or {}))
+
+    def _checked_bounds(self, bounds) -> dict:
+        if not isinstance(bounds, Mapping):
+            raise ValueError(f"controller {self.name!r}: tunable {bounds!r} must map parameter names to (low, high)")
+        out = {}
+        for name, pair in bounds.items():
+            if name not in self.param_names:
+                raise ValueError(
+                    f"controller {self.name!r}: tunable parameter {name!r} is not declared; "
+                    f"declared: {', '.join(self.param_names) or 'none'}"
+                )
+            try:
+                lo, hi = (float(v) for v in pair)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"controller {self.name!r}: the bounds of {name!r}, {pair!r}, must be a pair (low, high)"
+                ) from None
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(
+                    f"controller {self.name!r}: the bounds of {name!r}, ({lo!r}, {hi!r}), must be finite, low < high"
+                )
+            out[name] = (lo, hi)
+        return out
+
+    def tunable_bounds(self, tuning=None) -> dict[str, tuple[float, float]]:
+        """``{name: (low, high)}`` of the parameters this controller declares tunable (``tuning``: the
+        settings of ``models/tuning.toml``, :class:`pbsm.params.Tuning`, read by a callable ``tunable``)."""
+        if callable(self.tunable):
+            if tuning is None:
+                raise ValueError(
+                    f"controller {self.name!r} reads its tunable bounds from the tuning settings; pass them"
+                )
+            return self._checked_bounds(self.tunable(tuning))
+        return dict(self.tunable)
 
     def __reduce_ex__(self, protocol):
         # the paper's controllers are registered in every process at import: unpickled (on a Dask
@@ -415,10 +457,9 @@ def controller_output(controller: Controller, model: ControllerModel, q_m, dq_m,
 _LAW_PARAMS = ("kp", "ki", "kd", "lambda_s", "limit", "T_s")  # the law's gains [Kp, Ki, Kd, lambda, limit, T]
 
 
-def _law_defaults(table: str, sliding: bool):
+def _law_defaults(table: str):
     def defaults(ctl: Controllers, period_s: float):
-        kp, ki, kd, lam, limit, T = getattr(ctl, table).gains(period_s)
-        return (kp, ki, kd, lam, limit, T) if sliding else (kp, ki, kd, T)  # a PID: lambda = 0, F = inf
+        return tuple(getattr(ctl, table).gains(period_s))  # a PID's [Kp, Ki, Kd, T]: lambda = 0, F = inf
 
     return defaults
 
@@ -470,6 +511,13 @@ def _joint_pid(io: ControllerIO) -> ControllerOutput:
     return ControllerOutput(dp=io.model.gravity_delta_p(io.q) + f, state_next=a, law=f)
 
 
+def _tuning_bounds(table: str):
+    def bounds(tuning):
+        return tuning.bounds(table)
+
+    return bounds
+
+
 def _paper_controller(name: str, build, table: str, sliding: bool, description: str) -> Controller:
     law = "cartesian" if build in (_cartesian_law, _cartesian_pid) else "joint"
     return Controller(
@@ -477,10 +525,11 @@ def _paper_controller(name: str, build, table: str, sliding: bool, description: 
         build,
         state_size=4 if sliding else 2,  # the law: a(k-1), a(k-2), two axes each; a PID: the integral a(k-1)
         param_names=_LAW_PARAMS if sliding else pid.PID_PARAMS,
-        defaults=_law_defaults(table, sliding),
+        defaults=_law_defaults(table),
         description=description,
         check=_check_law if sliding else _check_pid,
         law=law,
+        tunable=_tuning_bounds(table),
     )
 
 
@@ -565,7 +614,9 @@ def controller_gains(
 for _c in (
     _paper_controller("method1", _cartesian_law, "method1", True, "Cartesian PBSMC, tau = tau_gc + J^T f (IV-C)"),
     _paper_controller("method2", _joint_law, "method2", True, "PBSMC per joint on Delta-p, plus Delta-p_gc (IV-E)"),
-    _paper_controller("pid-cartesian", _cartesian_pid, "method1", False, "Cartesian PID + gravity comp., Table I (a)"),
-    _paper_controller("pid-joint", _joint_pid, "method2", False, "joint PID on Delta-p + gravity comp., Table I (b)"),
+    _paper_controller(
+        "pid-cartesian", _cartesian_pid, "pid_cartesian", False, "Cartesian PID + gravity comp., Table I (a)"
+    ),
+    _paper_controller("pid-joint", _joint_pid, "pid_joint", False, "joint PID on Delta-p + gravity comp., Table I (b)"),
 ):
     register(_c)

@@ -507,6 +507,140 @@ def _claims(args) -> int:
     return 0
 
 
+def _tune(args) -> int:
+    import contextlib
+
+    from tqdm import tqdm
+
+    from pbsm import params
+    from pbsm.control.controllers import get_controller
+    from pbsm.faces import report
+    from pbsm.synthesis import evaluation, space, tune
+
+    for path in (args.out, args.json):
+        if path is not None:
+            _refuse_overwrite(path, args.force)
+    log = args.resume if args.resume is not None else args.log
+    if log is None and args.out is not None:
+        log = args.out.with_name(args.out.name + ".log")
+    if args.resume is None and log is not None and log.exists():
+        raise UsageError(f"--log {log} exists; continue it with --resume {log}, or remove it")
+    if args.resume is not None and not args.resume.is_file():
+        raise UsageError(f"--resume {args.resume}: no such log")
+    files = _load_params(args)
+    sets = params.apply_overrides(_overrides(args), *files, origin="--set")
+    if sets.model_man is not None:
+        raise UsageError(
+            "--set with plant. or model. gives the plant and the controller's model different values, which "
+            "the drawn arms do not run (each builds the controller's model from its own arm); "
+            "set the key without a scope"
+        )
+    man, ctl, exp = sets.man, sets.ctl, sets.exp
+    tun = params.load_tuning(args.tuning)
+    plants = args.plants if args.plants is not None else tun.ensemble.plants
+    budget = args.budget if args.budget is not None else tun.optimiser.budget
+    seed = args.seed if args.seed is not None else tun.ensemble.seed
+    chosen: dict = {}
+    for text in args.param:
+        name, bounds = space.parse_bounds(text)
+        if name in chosen:
+            raise UsageError(f"--param {name} is given twice; give each parameter once")
+        chosen[name] = bounds
+    ctrl = get_controller(args.controller)
+    sp = space.search_space(ctrl, ctl, tun, man.sampling.period_s, chosen)
+    tune.check_budget(sp, budget)
+    ens = evaluation.draw_ensemble(man, ctl, exp, plants, seed)
+    on_dask = _on_dask(args)
+
+    def estimate(seconds: float) -> None:
+        if seconds > 3600 * tun.optimiser.max_hours:
+            tqdm.write(f"pbsm: estimated wall time of the budget: {seconds / 3600:.1f} h (from the first generation)")
+
+    with contextlib.ExitStack() as stack:
+        client = _client(args, stack)  # connected (or started) first: a bad scheduler fails before any run
+        bar = stack.enter_context(tqdm(total=budget, desc=f"tune {ctrl.name}", unit="candidate"))
+        result = tune.tune(
+            ctrl,
+            sp,
+            ens,
+            tun,
+            budget,
+            seed,
+            log=log,
+            resume=args.resume is not None,
+            threads=1 if on_dask else 2,
+            client=client,
+            progress=lambda n: bar.update(n - bar.n),
+            on_estimate=estimate,
+        )
+        best = result.best
+        rec = best["record"] if best else None
+        print(
+            f"{ctrl.name}: {result.evaluations} candidates on {plants} arms (seed {seed}), "
+            f"{result.replayed} from the log"
+        )
+        if rec is not None:
+            state = "feasible" if rec["feasible"] else f"infeasible, violation {report.format_value(rec['violation'])}"
+            print(f"  best ({state}): objective {report.format_value(rec['objective'])} mm")
+            for name, value in best["params"].items():
+                print(f"    {name:12s} {report.format_value(value):>10s}")
+            for name, g in rec["constraints"].items():
+                print(f"    g {name:18s} {report.format_value(g):>10s}")
+        share = result.optimiser_s / result.wall_s if result.wall_s > 0 else 0.0
+        print(f"  optimiser's share of the wall time: {100 * share:.2g} %")
+        what = (
+            f"objective: mean of the circles' RMS tip error at p{tun.objective.percentile:g} over {plants} arms "
+            f"(seed {seed}); constraints on every arm (models/tuning.toml); CMA-ES (cma), {result.evaluations} "
+            f"candidates of budget {budget}, seed {seed}"
+        )
+        if args.out is not None and result.feasible:
+            atomic.write_file(args.out, tune.tuned_toml(result, ctl, what), args.force)
+        if args.json is not None and rec is not None:
+            doc = {"controller": ctrl.name, "tuning": result.header, "best": best, "what": what}
+            if not result.interrupted:
+                doc["comparison"] = _tune_comparison(ctrl, sp, tun, man, ctl, exp, ens, best["params"], client, on_dask)
+            _write_json(args.json, doc, args.force)
+    if result.interrupted:
+        print(
+            "pbsm: interrupted; the best point so far is above" + (" and written" if args.out else ""), file=sys.stderr
+        )
+        return EXIT_INTERRUPTED
+    if not result.feasible:
+        worst = report.format_value(rec["violation"]) if rec is not None else "none"
+        print(
+            f"pbsm: no candidate met every constraint; the least violation found is {worst} (log: {log})",
+            file=sys.stderr,
+        )
+        return EXIT_DIVERGED
+    return 0
+
+
+def _tune_comparison(ctrl, sp, tun, man, ctl, exp, ens, tuned: dict, client, on_dask: bool) -> dict:
+    """Table I's (the start's) and the tuned values' records on the nominal arm, the tuning arms and
+    held-out arms never used in tuning."""
+    from pbsm.scenarios.ensembles import Budget
+    from pbsm.synthesis import evaluation
+
+    start = dict(zip(sp.names, sp.start, strict=True))
+    held = evaluation.draw_ensemble(man, ctl, exp, tun.ensemble.held_out_plants, tun.ensemble.held_out_seed)
+    budget = Budget(threads=1 if on_dask else 2)
+    out = {}
+    for label, e in (("nominal", evaluation.nominal_ensemble(man, ctl, exp)), ("tuning", ens), ("held_out", held)):
+        start_rec, tuned_rec = evaluation.evaluate(e, tun, ctrl, sp, [start, tuned], budget, client)
+        out[label] = {"arms": e.size, "seed": e.seed, "start": start_rec, "tuned": tuned_rec}
+    return out
+
+
+def _budget(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"budget {text!r} is not an integer") from None
+    if not 1 <= value <= 10**6:
+        raise argparse.ArgumentTypeError(f"budget {text!r} is not allowed; it must be from 1 to 1000000 candidates")
+    return value
+
+
 def _parser() -> _Parser:
     parser = _Parser(prog="pbsm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -573,6 +707,31 @@ def _parser() -> _Parser:
     _json_file(p, "claims and verdicts")
     _param_files(p)
     p.set_defaults(func=_claims)
+    p = sub.add_parser(
+        "tune",
+        help="tune a controller's parameters for tracking under safety constraints on every arm of an ensemble",
+    )
+    p.add_argument("--controller", required=True, type=_controller, help=_CONTROLLER_HELP)
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME[=LOW:HIGH]",
+        help="tune only these parameters (repeatable), with their declared bounds or LOW:HIGH (default: all declared)",
+    )
+    p.add_argument("--plants", type=_positive_int("plants"), default=None, help="arms to tune on (models/tuning.toml)")
+    p.add_argument("--budget", type=_budget, default=None, help="candidate evaluations (models/tuning.toml)")
+    p.add_argument("--seed", type=_seed, default=None, help="seed of the arms and the optimiser (models/tuning.toml)")
+    p.add_argument("--out", type=Path, default=None, help="write the tuned values as a partial controllers file")
+    p.add_argument("--log", type=Path, default=None, help="the evaluations' log (default OUT.log)")
+    p.add_argument("--resume", type=Path, default=None, metavar="LOG", help="continue the tuning of this log")
+    p.add_argument(
+        "--tuning", type=Path, default=None, help="tuning settings, whole or partial (default models/tuning.toml)"
+    )
+    _cluster_options(p, "the candidates' runs")
+    _json_file(p, "report (the best point; Table I's and the tuned values on nominal, tuning and held-out arms)")
+    _param_files(p)
+    p.set_defaults(func=_tune)
     p = sub.add_parser(
         "bench", help="time the compiled closed loop against Numba, JAX, python-control, SciPy, NumPy and C"
     )

@@ -128,13 +128,14 @@ CLOSED_LOOP_INPUTS = ["q_d1", "q_d2", "w1", "w2", "e_p1", "e_p2", "e_p3", "e_p4"
 N_INPUTS = len(CLOSED_LOOP_INPUTS)
 _PLANT_STATES = ["q1", "q2", "dq1", "dq2", "p1", "p2", "p3", "p4", "z1", "z2", "z3", "z4"]
 _TICK_STATES = ["qprev1", "qprev2", "dqest1", "dqest2"]
-_CACHE_SIZE = 256
+_CACHE_SIZE = 64
 """Entries of the caches of this module's CasADi functions, each keyed by all that builds it: the arm
 (as given, or as the options put it in the linear model), the controller settings and the controller;
-the pose, the gains and the model error are inputs, never keys.  256 holds a gain tuner's 64 drawn
-arms, each with its own settings, times the 4 controllers without rebuilding.  The Jacobians of the
-loop (:func:`_loop_linear`, about 40 000 instructions) take about 3 MB an entry, so that cache holds at
-most about 0.8 GB; the loop map (about 0.3 MB, two arms per pair: as given for the rest state and as
+the pose, the gains and the model error are inputs, never keys.  64 holds the tuning of one controller
+on its 16 drawn arms, its 32 held-out arms and the nominal one (:mod:`pbsm.synthesis`), each with its
+own settings, without rebuilding (a rebuild costs about 0.2 s).  The Jacobians of the loop
+(:func:`_loop_linear`, about 40 000 instructions) take about 3 MB an entry, so that cache holds at most
+about 0.2 GB; the loop map (about 0.3 MB, two arms per pair: as given for the rest state and as
 linearised) gets twice the entries, the others are smaller."""
 
 

@@ -1,0 +1,315 @@
+"""Candidates measured on an ensemble of arms: the tracking objective and the safety constraints of the
+gain synthesis.
+
+Runs
+    Every candidate runs, on every arm, the 10 s and 5 s circles (the objective), the step, the
+    trajectory switch, the push (three releases) and the restart fault (the controller off for
+    ``[faults] restart_off_s``, the arm sagging, then started with a zero state): the runs of one
+    experiment for every candidate of a generation and every arm are one batch of the ensembles'
+    parametric closed loop (:func:`pbsm.scenarios.ensembles.run_jobs`, or its blocks on Dask), measured
+    by the experiments' own metrics (:func:`pbsm.scenarios.experiments.report`): every controller
+    through the same measurement path.  The arms are drawn as for the claims
+    (:func:`pbsm.scenarios.ensembles.draw_arms`, with the controller settings drawn alike), and the
+    controller's model follows each arm with the documented model error, as there.
+
+Objective
+    The mean of the 10 s and the 5 s circle's RMS tip error (mm), each at ``[objective] percentile``
+    over the arms.
+
+Constraints (each on every arm; ``g <= 0`` holds)
+    ``speed_*``: the tip's peak speed after the step, the switch, the releases and the restart, over
+    ``e0 / lambda_0 (1 + margin)`` (``models/tuning.toml``), less one; ``ripple_*``: the claims'
+    smoothness measure (``tip_speed_ripple_fraction``) after the steps, the switch and the releases
+    over the claims' bound, less one; ``saturation``: the largest share of clipped samples over
+    ``[constraints] saturation_max_fraction``, less one; ``damping``: the least damping ratio of the
+    linearised closed loop (every pole, :func:`pbsm.scenarios.linearize.closed_loop_model`) at the
+    experiments' poses against ``[constraints] damping_min`` (``1 - zeta / zeta_min``; 1 where the law
+    cannot hold a pose in its linear zone; not checked for a plug-in that runs no law of the paper);
+    ``diverged``: the number of runs that went non-finite.  A candidate's violation is the sum of the
+    positive ``g``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from pbsm.control.controllers import Controller
+from pbsm.params import Controllers, Experiments, Manipulator, Tuning, estimates
+from pbsm.physics import arm as arm_kinematics
+from pbsm.scenarios import claims, ensembles, experiments, linearize
+from pbsm.scenarios.ensembles import Budget, Job
+from pbsm.scenarios.simulate import CONTROLLER_KEYS
+
+__all__ = ["Ensemble", "draw_ensemble", "nominal_ensemble", "RUNS", "poses", "evaluate"]
+
+RUNS = (
+    ("circle", "slow"),
+    ("circle", "fast"),
+    ("step", None),
+    ("switch", None),
+    ("push", None),
+    ("fault", "restart"),
+)
+"""The runs of every candidate on every arm: ``(experiment, circle period or fault kind)``."""
+
+
+@dataclass(frozen=True, eq=False)
+class Ensemble:
+    """The arms a candidate is measured on: their parameter sets, the drawn values ``theta`` (columns
+    ``keys``) and each arm's controller settings; ``seed`` ``None`` for the nominal arm alone."""
+
+    man: Manipulator
+    ctl: Controllers
+    exp: Experiments
+    keys: tuple[str, ...]
+    theta: np.ndarray
+    arms: tuple[Manipulator, ...]
+    ctls: tuple[Controllers, ...]
+    seed: int | None
+
+    @property
+    def size(self) -> int:
+        return len(self.arms)
+
+
+def _keys(man: Manipulator, ctl: Controllers) -> tuple[str, ...]:
+    return ensembles.plant_parameters(man) + ensembles.controller_parameters(ctl)
+
+
+def draw_ensemble(man: Manipulator, ctl: Controllers, exp: Experiments, n: int, seed: int) -> Ensemble:
+    """``n`` arms drawn from the estimates' ranges with the seed's Sobol scramble, as the claims' ensembles."""
+    keys = _keys(man, ctl)
+    theta, arms = ensembles.draw_arms(man, n, seed, keys, ctl)
+    ctls = ensembles.arm_settings(ctl, theta, keys)
+    return Ensemble(man, ctl, exp, keys, theta, tuple(arms), tuple(ctls), int(seed))
+
+
+def nominal_ensemble(man: Manipulator, ctl: Controllers, exp: Experiments) -> Ensemble:
+    """The nominal arm alone, run through the same parametric loop as the drawn ones."""
+    keys = _keys(man, ctl)
+    rows = {r["key"]: r["nominal"] for r in estimates(man)}
+    rows.update({CONTROLLER_KEYS + r["key"]: r["nominal"] for r in estimates(ctl)})
+    theta = np.array([[float(rows[k]) for k in keys]])
+    return Ensemble(man, ctl, exp, keys, theta, (man,), (ctl,), None)
+
+
+def poses(man: Manipulator, exp: Experiments) -> dict[str, np.ndarray]:
+    """The rest poses of the experiments where the linear zone is checked (rad): both step poses, the
+    circle's first pose and the push target."""
+    s = exp.step
+    circle = experiments.reference("circle", man, exp)
+    target = arm_kinematics.inverse_kinematics(man.arm, np.array([[exp.push.target_x_m, exp.push.target_y_m]]))[0]
+    return {
+        "step_low": np.radians([s.q1_low_deg, s.q2_deg]),
+        "step_high": np.radians([s.q1_high_deg, s.q2_deg]),
+        "circle_start": np.asarray(circle.q_d[0], dtype=float),
+        "push_target": np.asarray(target, dtype=float),
+    }
+
+
+def _references(man: Manipulator, exp: Experiments) -> dict:
+    out = {}
+    for e, which in RUNS:
+        if e == "circle":
+            period = exp.circle.period_slow_s if which == "slow" else exp.circle.period_fast_s
+            out[(e, which)] = (period, experiments.reference(e, man, exp, period))
+        elif e == "fault":
+            out[(e, which)] = (None, experiments.reference(e, man, exp, fault=which))
+        else:
+            out[(e, which)] = (None, experiments.reference(e, man, exp))
+    return out
+
+
+def _jump(ref) -> float:
+    """The largest jump of the reference's tip between two samples (m): a step's or a switch's."""
+    return float(np.max(np.hypot(*np.diff(ref.r_d, axis=0).T)))
+
+
+def _speed_bounds(exp: Experiments, tun: Tuning, refs: dict) -> dict[str, float]:
+    """The ideal sliding-mode recovery's peak speed ``e0 / lambda_0`` times ``1 + margin`` (m/s) per
+    experiment (the restart's e0 is its own sag, read from each run: its factor here)."""
+    lam, grow = tun.constraints.recovery_time_constant_s, 1.0 + exp.claims.threshold_margin
+    switch = refs[("switch", None)][1]
+    after = switch.t >= exp.switch.switch_time_s
+    circle_speed = float(np.max(np.hypot(*switch.dr_d[after].T)))
+    return {
+        "step": grow * _jump(refs[("step", None)][1]) / lam,
+        "switch": grow * (_jump(switch) / lam + circle_speed),
+        "push": grow * exp.push.distance_max_m / lam,
+        "restart": grow / lam,  # times the run's own largest error (m)
+    }
+
+
+def _ripple_max() -> float:
+    return claims.claim("C6").threshold("ripple_max_fraction")
+
+
+def _min_damping(sys) -> float:
+    """The least damping ratio ``-Re s / |s|`` over every pole of a sampled model (delays left out)."""
+    z = np.asarray(sys.poles(), dtype=complex)
+    z = z[np.abs(z) > 1e-12]
+    s = np.log(z) / sys.dt
+    return float(np.min(-s.real / np.abs(s)))
+
+
+def _linear_damping(ens: Ensemble, controller: Controller, values: dict, where: dict) -> tuple[float | None, str]:
+    """The least damping over the arms and poses (``None`` with a plug-in that runs no law of the paper),
+    and where it is least."""
+    if controller.law is None:
+        return None, "not checked: the controller runs no law of the paper"
+    worst, at = math.inf, ""
+    for i, (arm, ctl) in enumerate(zip(ens.arms, ens.ctls, strict=True)):
+        for name, q in where.items():
+            try:
+                cl = linearize.closed_loop_model(arm, ctl, controller.name, q, gains=values)
+                zeta = _min_damping(cl)
+            except ValueError:
+                zeta = -math.inf  # the law cannot hold the pose in its linear zone
+            if zeta < worst:
+                worst, at = zeta, f"arm {i}, {name}"
+    return worst, at
+
+
+def _percentile(values: Sequence[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values, dtype=float), q))
+
+
+def _score(ens: Ensemble, tun: Tuning, bounds: dict, per_arm: dict, damping) -> dict:
+    """Objective, constraints and violation of one candidate from its runs' records on every arm."""
+    diverged = sum(rec is None for recs in per_arm.values() for rec in recs)
+    cons = {"diverged": float(diverged)}
+    values: dict = {"diverged_runs": diverged}
+    if diverged:
+        values["objective_mm"] = None
+        cons.update({k: math.nan for k in ("speed", "ripple", "saturation")})
+    else:
+
+        def m(run, key):
+            return [rec["metrics"][key] for rec in per_arm[run]]
+
+        q = tun.objective.percentile
+        slow, fast = m(("circle", "slow"), "rms_error_mm"), m(("circle", "fast"), "rms_error_mm")
+        values["circle_slow_rms_mm"] = _percentile(slow, q)
+        values["circle_fast_rms_mm"] = _percentile(fast, q)
+        values["objective_mm"] = 0.5 * (values["circle_slow_rms_mm"] + values["circle_fast_rms_mm"])
+        speeds = {
+            "step": max(m(("step", None), "peak_tip_speed_m_s")),
+            "switch": max(m(("switch", None), "peak_tip_speed_after_switch_m_s")),
+            "push": max(m(("push", None), "peak_tip_speed_after_release_m_s")),
+        }
+        restart = [
+            r["metrics"]["peak_tip_speed_m_s"] / (bounds["restart"] * 1e-3 * r["metrics"]["max_error_mm"])
+            for r in per_arm[("fault", "restart")]
+        ]
+        ratios = {k: v / bounds[k] for k, v in speeds.items()}
+        ratios["restart"] = max(restart)
+        ripples = {
+            "step": max(
+                max(m(("step", None), "tip_speed_ripple_fraction")),
+                max(v for v in m(("step", None), "tip_speed_ripple_down_fraction") if v is not None),
+            ),
+            "switch": max(m(("switch", None), "tip_speed_ripple_fraction")),
+            "push": max(m(("push", None), "tip_speed_ripple_fraction")),
+        }
+        saturation = max(rec["metrics"]["pressure_saturation_fraction"] for recs in per_arm.values() for rec in recs)
+        values.update({f"peak_speed_{k}_m_s": v for k, v in speeds.items()})
+        values["peak_speed_restart_ratio"] = ratios["restart"]
+        values.update({f"ripple_{k}": v for k, v in ripples.items()})
+        values["saturation_fraction"] = saturation
+        cons.update({f"speed_{k}": r - 1.0 for k, r in ratios.items()})
+        cons.update({f"ripple_{k}": v / _ripple_max() - 1.0 for k, v in ripples.items()})
+        cons["saturation"] = (
+            saturation / tun.constraints.saturation_max_fraction - 1.0
+            if tun.constraints.saturation_max_fraction > 0
+            else (1.0 if saturation > 0 else -1.0)
+        )
+        cons = {k: v for k, v in cons.items() if not (isinstance(v, float) and math.isnan(v))}
+    zeta, where = damping
+    values["min_damping"] = None if zeta is None else (None if math.isinf(zeta) else zeta)
+    values["min_damping_at"] = where
+    if zeta is not None:
+        zmin = tun.constraints.damping_min
+        cons["damping"] = 1.0 if math.isinf(zeta) else ((1.0 - zeta / zmin) if zmin > 0 else -zeta)
+    violation = float(sum(max(0.0, v) for v in cons.values()))
+    return {
+        "objective": values["objective_mm"],
+        "feasible": diverged == 0 and violation == 0.0,
+        "violation": violation,
+        "constraints": cons,
+        "values": values,
+    }
+
+
+def evaluate(
+    ens: Ensemble,
+    tun: Tuning,
+    controller: Controller,
+    space,
+    candidates: Sequence[dict],
+    budget: Budget | None = None,
+    client=None,
+    progress: Callable | None = None,
+) -> list[dict]:
+    """Measure each candidate (``{name: value}`` of ``space``, :class:`pbsm.synthesis.space.SearchSpace`)
+    on every arm of ``ens``: one record per candidate, ``{"objective", "feasible", "violation",
+    "constraints", "values"}`` (see the module docstring).  ``budget`` gives the blocks' width and
+    threads; with a Dask ``client`` every block is a task on its workers.  ``progress`` wraps the runs."""
+    budget = budget if budget is not None else Budget()
+    man, ctl, exp = ens.man, ens.ctl, ens.exp
+    refs = _references(man, exp)
+    bounds = _speed_bounds(exp, tun, refs)
+    mu = np.asarray(ctl.model_error.vector(1.0), dtype=float)
+    vectors = [space.vector(c) for c in candidates]
+    tasks = []
+    for e, which in RUNS:
+        period, _ = refs[(e, which)]
+        meta = {
+            "experiment": e,
+            "seed": 0,
+            "model_error": 1.0,
+            "period_s": period,
+            "gain_scale": 1.0,
+            "fault": which if e == "fault" else None,
+            "overrides": {},
+            "kind": "run",
+        }
+        jobs = [
+            Job(i, arm, np.asarray(ens.theta[i], dtype=float), vec, mu, {**meta, "candidate": c}, ens.ctls[i])
+            for c, vec in enumerate(vectors)
+            for i, arm in enumerate(ens.arms)
+        ]
+        tasks.append((controller, e, which, jobs))
+    if client is None:
+        results = {}
+        for ctrl, e, which, jobs in progress(tasks) if progress is not None else tasks:
+            ref = refs[(e, which)][1]
+            results[(e, which)] = ensembles.run_jobs(
+                man,
+                ctl,
+                ctrl,
+                ref,
+                jobs,
+                ens.keys,
+                budget.width,
+                budget.threads,
+                lambda job, res: experiments.report(res, exp),
+                ensembles.diverged_run,
+            )
+    else:
+        refs_by_task = {(e, which): refs[(e, which)][1] for e, which in RUNS}
+        got = ensembles._on_client(
+            client, man, ctl, exp, ens.keys, budget, tasks, progress, refs_by_task, ensembles.diverged_run
+        )
+        results = {(e, which): got[(controller.name, e, which)] for e, which in RUNS}
+    where = poses(man, exp)
+    out = []
+    for c, values in enumerate(candidates):
+        n = ens.size  # the jobs of every run are candidate after candidate, arm after arm
+        per_arm = {key: recs[c * n : (c + 1) * n] for key, recs in results.items()}
+        damping = _linear_damping(ens, controller, dict(values), where)
+        out.append(_score(ens, tun, bounds, per_arm, damping))
+    return out
