@@ -2,6 +2,7 @@
 after a kill, the tuned file, a plug-in on a user's arm, and the command's bad input."""
 
 import json
+import math
 import subprocess
 import sys
 import textwrap
@@ -88,10 +89,18 @@ def test_table_one_on_the_nominal_arm_is_measured_as_the_experiments_measure_it(
         [dict(zip(sp.names, sp.start, strict=True))],
     )
     slow = experiments.report(experiments.run("circle", "method2", man=man, ctl=ctl, exp=exp), exp)["metrics"]
-    push = experiments.report(experiments.run("push", "method2", man=man, ctl=ctl, exp=exp), exp)["metrics"]
+    res = experiments.run("push", "method2", man=man, ctl=ctl, exp=exp)
+    push = experiments.report(res, exp)["metrics"]
+    releases = experiments.recoveries(res, exp)
+    assert len(releases) == exp.push.n_pushes
+    assert max(r["peak_speed_m_s"] for r in releases) == push["peak_tip_speed_after_release_m_s"]
+    # the tip's error as the hand lets go (the grip's spring lets the arm pull back while held): within the push
+    assert all(0 < r["e0_m"] <= exp.push.distance_max_m for r in releases)
     v = rec["values"]
     assert v["circle_slow_rms_mm"] == pytest.approx(slow["rms_error_mm"], rel=1e-9)
-    assert v["peak_speed_push_m_s"] == pytest.approx(push["peak_tip_speed_after_release_m_s"], rel=1e-9)
+    lam = tun.constraints.recovery_time_constant_s
+    ratio = max(r["peak_speed_m_s"] / (r["e0_m"] / lam) for r in releases)
+    assert v["speed_ratio_push"] == pytest.approx(ratio, rel=1e-9)
     assert v["ripple_push"] == pytest.approx(push["tip_speed_ripple_fraction"], rel=1e-9)
     # the push's recovery rings (ripple 0.29 against the claims' 0.1) and is faster than e0 / lambda allows
     assert rec["constraints"]["ripple_push"] > 0 and rec["constraints"]["speed_push"] > 0
@@ -180,7 +189,7 @@ def test_a_log_of_another_tuning_is_refused(tmp_path, man, ctl, exp, tun):
         (["--controller", "method2", "--param", "kp=x"], "NAME=LOW:HIGH"),
         (["--controller", "method2", "--param", "kp", "--param", "kp"], "given twice"),
         (["--controller", "method2", "--param", "kp"], "CMA-ES needs two or more"),
-        (["--controller", "method2", "--budget", "0"], "budget '0' is not allowed"),
+        (["--controller", "method2", "--budget", "1"], "budget '1' is not allowed"),
         (["--controller", "method2", "--plants", "0"], "plants '0' is not allowed"),
         (["--controller", "method2", "--resume", "/nonexistent.log"], "no such log"),
     ],
@@ -217,7 +226,19 @@ def test_a_plug_in_is_tuned_on_a_users_heavier_arm_and_an_infeasible_tuning_exit
         heavy = tmp_path / "heavy.toml"
         heavy.write_text("[arm.link2]\nmass_kg = 0.5\n")
         out, report = tmp_path / "pd.toml", tmp_path / "pd.json"
-        common = ["tune", "--controller", "tune-pd", "--model", str(heavy), "--plants", "1", "--budget", "6"]
+        common = [
+            "tune",
+            "--controller",
+            "tune-pd",
+            "--model",
+            str(heavy),
+            "--plants",
+            "1",
+            "--budget",
+            "6",
+            "--held-out",
+            "1",
+        ]
         assert main([*common, "--out", str(out), "--json", str(report)]) in (0, 3)
         text = capsys.readouterr().out
         assert "tune-pd: 6 candidates on 1 arms" in text and "optimiser's share" in text
@@ -251,3 +272,103 @@ def test_the_tuned_file_is_a_partial_controllers_file_that_run_accepts(tmp_path,
     js = tmp_path / "run.json"
     assert main(["run", "step", "--controller", "method2", "--controllers", str(path), "--json", str(js)]) == 0
     assert json.loads(js.read_text())["metrics"]["rise_time_s"] is not None
+
+
+def test_the_front_keeps_the_points_no_other_beats_in_both():
+    from pbsm.synthesis.front import nondominated
+
+    pts = [
+        {"recovery_speed_ratio": 1.0, "objective": 9.0},
+        {"recovery_speed_ratio": 2.0, "objective": 5.0},
+        {"recovery_speed_ratio": 2.5, "objective": 6.0},  # beaten by the second in both
+        {"recovery_speed_ratio": 4.0, "objective": 5.0},  # beaten by the second (same objective, slower)
+        {"recovery_speed_ratio": 0.5, "objective": 20.0},
+    ]
+    assert nondominated(pts) == [4, 0, 1]
+
+
+def test_ctrl_c_stops_with_the_best_point_so_far_written(tmp_path, monkeypatch, capsys):
+    """The second generation is interrupted: exit 130, the first generation's best (feasible there:
+    every constraint relaxed) written as the tuned file, the log holding the first generation."""
+    calls = []
+    real = evaluation.evaluate
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(evaluation, "evaluate", interrupted)
+    loose = tmp_path / "loose.toml"
+    loose.write_text(
+        "[constraints]\nrecovery_time_constant_s = 0.01\nsaturation_max_fraction = 1.0\ndamping_min = 0.0\n"
+    )
+    # ripple is the claims' yardstick, not a setting: a candidate may still break it, so lift it too
+    monkeypatch.setattr(evaluation, "_ripple_max", lambda: 1e9)
+    out = tmp_path / "m2.toml"
+    args = ["tune", "--controller", "method2", "--param", "kp", "--param", "ki", "--plants", "1", "--budget", "12"]
+    assert main([*args, "--tuning", str(loose), "--out", str(out)]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    loaded = params.load_controllers(out)
+    rows = {r["key"]: r["source"] for r in params.provenance_table(loaded)}
+    assert rows["method2.kp"] == "tuned" and rows["method2.lambda_s"] == "paper"
+    assert len(tune.read_log(tmp_path / "m2.toml.log")[1]) == 6
+
+
+def _records(ripple_down=0.05, e0_restart=0.1, sat=0.0):
+    """Synthetic run records of one candidate on one arm, shaped as the evaluation's runs give them."""
+    base = {"pressure_saturation_fraction": sat}
+    circle = {"metrics": {**base, "rms_error_mm": 3.0}}
+    step = {"metrics": {**base, "peak_tip_speed_m_s": 0.1, "tip_speed_ripple_fraction": 0.02,
+                        "tip_speed_ripple_down_fraction": ripple_down}}  # fmt: skip
+    switch = {"metrics": {**base, "peak_tip_speed_after_switch_m_s": 0.1, "tip_speed_ripple_fraction": 0.02}}
+    push = {"metrics": {**base, "tip_speed_ripple_fraction": 0.02},
+            "recoveries": [{"start_s": 1.0, "e0_m": 0.06, "peak_speed_m_s": 0.1}]}  # fmt: skip
+    restart = {"metrics": base, "recoveries": [{"start_s": 4.0, "e0_m": e0_restart, "peak_speed_m_s": 0.05}]}
+    return {
+        ("circle", "slow"): [circle],
+        ("circle", "fast"): [circle],
+        ("step", None): [step],
+        ("switch", None): [switch],
+        ("push", None): [push],
+        ("fault", "restart"): [restart],
+    }
+
+
+def test_the_score_reads_each_recovery_against_its_own_error(man, ctl, exp, tun):
+    bounds = {"step": 1.0, "switch": 1.0, "per_metre": 1.1 / 0.4, "factor": 1.1}
+    ens = evaluation.nominal_ensemble(man, ctl, exp)
+    rec = evaluation._score(ens, tun, bounds, _records(), (0.2, "here"))
+    assert rec["feasible"] and rec["objective"] == 3.0
+    # the push's release from 6 cm: 0.1 m/s against 1.1 x 0.06 / 0.4 = 0.165 m/s
+    assert rec["constraints"]["speed_push"] == pytest.approx(0.1 / 0.165 - 1)
+    # one step only (n_switches = 1: no down step), and a restart with nothing to recover from: no error
+    rec = evaluation._score(ens, tun, bounds, _records(ripple_down=None, e0_restart=0.0), (0.2, "here"))
+    assert rec["feasible"] and rec["constraints"]["speed_restart"] == -1.0
+    # a NaN damping is violated, not met
+    assert not evaluation._score(ens, tun, bounds, _records(), (float("nan"), "here"))["feasible"]
+
+
+def test_a_diverged_candidate_ranks_after_every_stable_one(man, ctl, exp, tun):
+    bounds = {"step": 1.0, "switch": 1.0, "per_metre": 1.1 / 0.4, "factor": 1.1}
+    ens = evaluation.nominal_ensemble(man, ctl, exp)
+    runs = _records(sat=0.5)  # clipped half the time: 50 x the bound
+    bad = evaluation._score(ens, tun, bounds, runs, (-5.0, "here"))
+    runs[("push", None)] = [None]
+    diverged = evaluation._score(ens, tun, bounds, runs, (0.2, "here"))
+    assert diverged["objective"] is None and not diverged["feasible"]
+    assert tune.fitness(diverged) > tune.fitness(bad) > tune.OFFSET
+    assert all(math.isfinite(v) for v in diverged["constraints"].values())
+
+
+def test_a_kill_before_the_header_leaves_no_log_and_same_paths_are_refused(tmp_path, capsys):
+    out = tmp_path / "a.toml"
+    base = ["tune", "--controller", "method2", "--plants", "1", "--budget", "6"]
+    for extra in (["--json", str(out)], ["--log", str(out)], ["--report", str(tmp_path / "a.toml.log")]):
+        assert main([*base, "--out", str(out), *extra]) == 2
+        assert "must be different files" in capsys.readouterr().err
+    log = tmp_path / "x.log"
+    assert main([*base, "--resume", str(log), "--log", str(tmp_path / "y.log")]) == 2
+    assert "continues that log" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing was written by a refused command

@@ -515,14 +515,20 @@ def _tune(args) -> int:
     from pbsm import params
     from pbsm.control.controllers import get_controller
     from pbsm.faces import report
+    from pbsm.scenarios import claims
     from pbsm.synthesis import evaluation, space, tune
 
-    for path in (args.out, args.json):
-        if path is not None:
-            _refuse_overwrite(path, args.force)
+    if args.resume is not None and args.log is not None and args.resume.resolve() != args.log.resolve():
+        raise UsageError(f"--resume {args.resume} continues that log; leave out --log {args.log} (or give the same)")
     log = args.resume if args.resume is not None else args.log
     if log is None and args.out is not None:
         log = args.out.with_name(args.out.name + ".log")
+    outputs = [p for p in (args.out, args.json, args.report) if p is not None]
+    named = outputs + ([log] if log is not None else [])
+    if len({p.resolve() for p in named}) < len(named):
+        raise UsageError("--out, --json, --report and the log must be different files")
+    for path in outputs:
+        _refuse_overwrite(path, args.force)
     if args.resume is None and log is not None and log.exists():
         raise UsageError(f"--log {log} exists; continue it with --resume {log}, or remove it")
     if args.resume is not None and not args.resume.is_file():
@@ -558,7 +564,8 @@ def _tune(args) -> int:
 
     with contextlib.ExitStack() as stack:
         client = _client(args, stack)  # connected (or started) first: a bad scheduler fails before any run
-        bar = stack.enter_context(tqdm(total=budget, desc=f"tune {ctrl.name}", unit="candidate"))
+        total = tune.evaluations(sp, budget)
+        bar = stack.enter_context(tqdm(total=total, desc=f"tune {ctrl.name}", unit="candidate"))
         result = tune.tune(
             ctrl,
             sp,
@@ -572,6 +579,7 @@ def _tune(args) -> int:
             client=client,
             progress=lambda n: bar.update(n - bar.n),
             on_estimate=estimate,
+            speed_factor=args.speed_factor,
         )
         best = result.best
         rec = best["record"] if best else None
@@ -588,45 +596,61 @@ def _tune(args) -> int:
                 print(f"    g {name:18s} {report.format_value(g):>10s}")
         share = result.optimiser_s / result.wall_s if result.wall_s > 0 else 0.0
         print(f"  optimiser's share of the wall time: {100 * share:.2g} %")
+        c = tun.constraints
+        ripple = claims.claim("C6").threshold("ripple_max_fraction")
         what = (
             f"objective: mean of the circles' RMS tip error at p{tun.objective.percentile:g} over {plants} arms "
-            f"(seed {seed}); constraints on every arm (models/tuning.toml); CMA-ES (cma), {result.evaluations} "
+            f"(seed {seed}); constraints on every arm ({args.tuning or 'models/tuning.toml'}): recovery speeds "
+            f"below {result.header['speed_factor']:g} e0/lambda_0 with lambda_0 = {c.recovery_time_constant_s:g} s, "
+            f"tip-speed ripple below {ripple:g}, valves clipped in at most {c.saturation_max_fraction:g} of the "
+            f"samples, linear zone damped at least {c.damping_min:g}; CMA-ES (cma), {result.evaluations} "
             f"candidates of budget {budget}, seed {seed}"
         )
-        if args.out is not None and result.feasible:
+        written = args.out is not None and result.feasible
+        if written:
             atomic.write_file(args.out, tune.tuned_toml(result, ctl, what), args.force)
-        if args.json is not None and rec is not None:
+        if (args.json is not None or args.report is not None) and rec is not None:
             doc = {"controller": ctrl.name, "tuning": result.header, "best": best, "what": what}
             if not result.interrupted:
-                doc["comparison"] = _tune_comparison(ctrl, sp, tun, man, ctl, exp, ens, best["params"], client, on_dask)
-            _write_json(args.json, doc, args.force)
+                held = args.held_out if args.held_out is not None else tun.ensemble.held_out_plants
+                doc["comparison"] = _tune_comparison(
+                    ctrl, sp, tun, man, ctl, exp, ens, best["params"], held, client, on_dask, args.speed_factor
+                )
+            if args.json is not None:
+                _write_json(args.json, doc, args.force)
+            if args.report is not None:
+                atomic.write_file(args.report, report.tune_markdown(doc), args.force)
     if result.interrupted:
-        print(
-            "pbsm: interrupted; the best point so far is above" + (" and written" if args.out else ""), file=sys.stderr
-        )
+        where = f" and in {args.out}" if written else ""
+        print(f"pbsm: interrupted; the best point so far is above{where}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if not result.feasible:
         worst = report.format_value(rec["violation"]) if rec is not None else "none"
         print(
-            f"pbsm: no candidate met every constraint; the least violation found is {worst} (log: {log})",
+            f"pbsm: no candidate met every constraint; the least violation found is {worst}"
+            + (f" (log: {log})" if log is not None else ""),
             file=sys.stderr,
         )
         return EXIT_DIVERGED
     return 0
 
 
-def _tune_comparison(ctrl, sp, tun, man, ctl, exp, ens, tuned: dict, client, on_dask: bool) -> dict:
+def _tune_comparison(
+    ctrl, sp, tun, man, ctl, exp, ens, tuned: dict, n_held: int, client, on_dask: bool, factor=None
+) -> dict:
     """Table I's (the start's) and the tuned values' records on the nominal arm, the tuning arms and
     held-out arms never used in tuning."""
     from pbsm.scenarios.ensembles import Budget
     from pbsm.synthesis import evaluation
 
     start = dict(zip(sp.names, sp.start, strict=True))
-    held = evaluation.draw_ensemble(man, ctl, exp, tun.ensemble.held_out_plants, tun.ensemble.held_out_seed)
+    held = evaluation.draw_ensemble(man, ctl, exp, n_held, tun.ensemble.held_out_seed)
     budget = Budget(threads=1 if on_dask else 2)
     out = {}
     for label, e in (("nominal", evaluation.nominal_ensemble(man, ctl, exp)), ("tuning", ens), ("held_out", held)):
-        start_rec, tuned_rec = evaluation.evaluate(e, tun, ctrl, sp, [start, tuned], budget, client)
+        start_rec, tuned_rec = evaluation.evaluate(
+            e, tun, ctrl, sp, [start, tuned], budget, client, speed_factor=factor
+        )
         out[label] = {"arms": e.size, "seed": e.seed, "start": start_rec, "tuned": tuned_rec}
     return out
 
@@ -636,8 +660,10 @@ def _budget(text: str) -> int:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"budget {text!r} is not an integer") from None
-    if not 1 <= value <= 10**6:
-        raise argparse.ArgumentTypeError(f"budget {text!r} is not allowed; it must be from 1 to 1000000 candidates")
+    if not 2 <= value <= 10**6:
+        raise argparse.ArgumentTypeError(
+            f"budget {text!r} is not allowed; it must be from 2 (a generation of CMA-ES) to 1000000 candidates"
+        )
     return value
 
 
@@ -722,12 +748,26 @@ def _parser() -> _Parser:
     p.add_argument("--plants", type=_positive_int("plants"), default=None, help="arms to tune on (models/tuning.toml)")
     p.add_argument("--budget", type=_budget, default=None, help="candidate evaluations (models/tuning.toml)")
     p.add_argument("--seed", type=_seed, default=None, help="seed of the arms and the optimiser (models/tuning.toml)")
+    p.add_argument(
+        "--speed-factor",
+        type=_positive_float("speed factor"),
+        default=None,
+        help="bound of the peak tip speed after a large error, in units of the ideal recovery's e0/lambda_0 "
+        "(default 1 + the claims' threshold margin: 1.1)",
+    )
     p.add_argument("--out", type=Path, default=None, help="write the tuned values as a partial controllers file")
     p.add_argument("--log", type=Path, default=None, help="the evaluations' log (default OUT.log)")
     p.add_argument("--resume", type=Path, default=None, metavar="LOG", help="continue the tuning of this log")
     p.add_argument(
         "--tuning", type=Path, default=None, help="tuning settings, whole or partial (default models/tuning.toml)"
     )
+    p.add_argument(
+        "--held-out",
+        type=_positive_int("held-out"),
+        default=None,
+        help="arms never used in tuning that the report checks both points on (models/tuning.toml)",
+    )
+    p.add_argument("--report", type=Path, default=None, help="also write the report as markdown to this file")
     _cluster_options(p, "the candidates' runs")
     _json_file(p, "report (the best point; Table I's and the tuned values on nominal, tuning and held-out arms)")
     _param_files(p)

@@ -35,6 +35,7 @@ __all__ = [
     "OVERVIEW_METRICS",
     "fig_metric_bars",
     "fig_claims_ensemble",
+    "fig_tuning_front",
     "paper_figures",
 ]
 
@@ -873,3 +874,38 @@ def paper_figures(results: dict, exp: Experiments, man: Manipulator | None = Non
         pushes = [results[("push", c, None)] for c in ("method1", "method2", "pid-cartesian", "pid-joint")]
         figs["comparison_push_filmstrip"] = push_filmstrip(man, pushes, exp)
     return figs
+
+
+def fig_tuning_front(fronts):
+    """The trade-off of tracking against safe recovery (:func:`pbsm.synthesis.front.pareto_front`, one per
+    controller): the objective (mm, log scale) of the best tuning for each bound of the recovery speed
+    against its worst recovery speed (in units of the ideal sliding-mode recovery's ``e0 / lambda_0``),
+    the feasible front joined, infeasible bests hollow, and each controller's start (Table I) as a star,
+    filled where it meets every constraint."""
+    with style.figure_style():
+        fig, ax = plt.subplots(figsize=(8, 5))
+        for doc in fronts:
+            c = doc["controller"]
+            colour = style.color(c)
+            pts = doc["points"]
+            front = [pts[i] for i in doc["front"]]
+            if front:
+                ax.plot([p["recovery_speed_ratio"] for p in front], [p["objective"] for p in front], "-o",
+                        color=colour, label=f"{style.label(c)}, tuned")  # fmt: skip
+            other = [p for p in pts if not p["feasible"] and p["objective"] is not None]
+            if other:
+                ax.plot([p["recovery_speed_ratio"] for p in other], [p["objective"] for p in other], "o",
+                        mfc="none", color=colour)  # fmt: skip
+            s = doc["start"]
+            if s["objective"] is not None:
+                ax.plot(s["recovery_speed_ratio"], s["objective"], "*", ms=14, color=colour,
+                        mfc=colour if s["feasible"] else "none", label=f"{style.label(c)}, Table I")  # fmt: skip
+        ax.axvline(1.0, color=style.REFERENCE, lw=0.8, ls=":")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("worst recovery: peak tip speed / (e0 / lambda_0)")
+        ax.set_ylabel("tracking: circles' RMS tip error at the percentile (mm)")
+        ax.set_title("tuned under the same constraints; hollow: no point met them all")
+        ax.legend(fontsize=style.LEGEND_FONTSIZE, loc="best")
+        fig.tight_layout()
+    return fig

@@ -11,6 +11,7 @@ __all__ = [
     "format_value",
     "RESOLUTION",
     "format_metric",
+    "tune_markdown",
     "metrics_line",
     "summary_markdown",
     "claims_markdown",
@@ -116,3 +117,37 @@ def claims_markdown(doc: dict, title: str = "The paper's claims on the nominal a
         lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
     lines.append("")
     return "\n".join(lines)
+
+
+def tune_markdown(doc: dict) -> str:
+    """The report of ``pbsm tune`` as markdown: the tuned values beside the start's (Table I's), and both
+    points' objective, violation and constraints on the nominal arm, the tuning arms and the held-out ones
+    (``doc``: the ``--json`` document)."""
+    head, best = doc["tuning"], doc["best"]
+    lines = [
+        f"# pbsm tune: {doc['controller']}",
+        "",
+        doc["what"],
+        "",
+        "| parameter | start | tuned |",
+        "| --- | ---: | ---: |",
+    ]
+    for name, x0 in zip(head["names"], head["start"], strict=True):
+        lines.append(f"| {name} | {x0:.4g} | {best['params'][name]:.4g} |")
+    comparison = doc.get("comparison")
+    if comparison:
+        lines += [
+            "",
+            "| arms | point | objective (mm) | feasible | violation | broken constraints |",
+            "| --- | --- | ---: | --- | ---: | --- |",
+        ]
+        for label, part in comparison.items():
+            for which in ("start", "tuned"):
+                rec = part[which]
+                broken = ", ".join(f"{k} {g:+.2f}" for k, g in rec["constraints"].items() if g > 0) or "none"
+                obj = "n/a" if rec["objective"] is None else f"{rec['objective']:.3g}"
+                lines.append(
+                    f"| {label} ({part['arms']}) | {which} | {obj} | {'yes' if rec['feasible'] else 'no'} | "
+                    f"{rec['violation']:.3g} | {broken} |"
+                )
+    return "\n".join(lines) + "\n"

@@ -87,6 +87,8 @@ __all__ = [
     "run_jobs",
     "fault_rows",
     "diverged_run",
+    "reduce_run",
+    "on_client",
     "ensemble_evidence",
     "wilson_interval",
     "N_DUMMY",
@@ -449,10 +451,14 @@ class _Shared:
     threads: int
 
 
-def _reduce(exp: Experiments, job: Job, res) -> object:
-    """A run's record (a paper run) or its RMS tip error (a draw of C5's model-error sweep)."""
+def reduce_run(exp: Experiments, job: Job, res) -> object:
+    """A run's record (a paper run; with ``recoveries`` in its meta, also the recoveries from a large error of
+    :func:`pbsm.scenarios.experiments.recoveries`) or its RMS tip error (a draw of C5's model-error sweep)."""
     if job.meta["kind"] == "run":
-        return experiments.report(res, exp)
+        rec = experiments.report(res, exp)
+        if job.meta.get("recoveries"):
+            rec["recoveries"] = experiments.recoveries(res, exp)
+        return rec
     return experiments.compute_metrics(res, exp)["rms_error_mm"]
 
 
@@ -467,7 +473,7 @@ def _block_task(shared: _Shared, ref, controller: str, block: list, width: int, 
     ctrl = get_controller(controller)
     run = _runner(shared.man, shared.ctl, ctrl, shared.keys, width, shared.threads)
     refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
-    reduce = functools.partial(_reduce, shared.exp)
+    reduce = functools.partial(reduce_run, shared.exp)
     return _run_block(
         run, shared.ctl, ctrl, ref, refs, hands, block, width, reduce, shared.threads, diverged, shared.man
     )
@@ -543,13 +549,13 @@ def ensemble_evidence(
                     )
             tasks.append((ctrl, e, p, jobs))
     if client is None:
-        reduce = functools.partial(_reduce, exp)
+        reduce = functools.partial(reduce_run, exp)
         results = {}
         for ctrl, e, p, jobs in progress(tasks) if progress is not None else tasks:
             ref = experiments.reference(e, man, exp, p)
             results[(ctrl.name, e, p)] = run_jobs(man, ctl, ctrl, ref, jobs, keys, budget.width, budget.threads, reduce)
     else:
-        results = _on_client(client, man, ctl, exp, keys, budget, tasks, progress)
+        results = on_client(client, man, ctl, exp, keys, budget, tasks, progress)
     records: list[list[dict]] = [[] for _ in arms]
     sweeps: list[list[dict]] = [[] for _ in arms]
     for ctrl, e, p, jobs in tasks:
@@ -572,7 +578,7 @@ def ensemble_evidence(
     return list(zip(records, sweeps, strict=True))
 
 
-def _on_client(client, man, ctl, exp, keys, budget: Budget, tasks, progress, references=None, diverged=None) -> dict:
+def on_client(client, man, ctl, exp, keys, budget: Budget, tasks, progress, references=None, diverged=None) -> dict:
     """The reduced results of every task's jobs, ``{(controller, experiment, period): [...]}``, computed
     as one Dask task per block of runs (the blocks of :func:`run_jobs`, so the results are its own).
     ``references`` maps a task's ``(experiment, period)`` to its reference where it is not

@@ -37,6 +37,7 @@ __all__ = [
     "run",
     "compute_metrics",
     "report",
+    "recoveries",
     "runs_of_the_paper",
     "run_all",
 ]
@@ -257,6 +258,20 @@ def compute_metrics(res: Result, exp: Experiments | None = None) -> dict:
         start, end = faults.fault_window(res.meta["fault"], exp)
         out.update(metrics.fault_metrics(res, start, end, exp.faults.settle_s))
     return out
+
+
+def recoveries(res: Result, exp: Experiments | None = None) -> list[dict]:
+    """The recoveries from a large error of a push (from each release until the hand takes hold again)
+    or of the restart fault (from the controller's start): :func:`pbsm.scenarios.metrics.recoveries`,
+    each with the tip error it starts from and the tip's peak speed after it."""
+    exp = exp if exp is not None else load_experiments()
+    name = res.meta["experiment"]
+    if name == "push":
+        return metrics.recoveries(res, metrics.release_windows(res, res.events))
+    if name == "fault" and res.meta.get("fault") == "restart":
+        _, end = faults.fault_window("restart", exp)
+        return metrics.recoveries(res, [(end, float(res.t[-1]) + 1.0)])
+    raise ValueError(f"recoveries are those of a push or of the restart fault, not of {name!r}")
 
 
 def report(res: Result, exp: Experiments | None = None) -> dict:

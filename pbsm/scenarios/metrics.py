@@ -289,10 +289,7 @@ def push_metrics(res, releases, target, band_hz: float | None = None) -> dict:
     above it (each the worst push)."""
     target = np.asarray(target, dtype=float)
     speeds, overs, recov, hf, ripple = [], [], [], [], []
-    starts = np.nonzero(np.diff(res.hand_active.astype(int)) == 1)[0] + 1
-    for tr in releases:
-        later = res.t[starts][res.t[starts] > tr]
-        end = later[0] if later.size else res.t[-1] + 1.0
+    for tr, end in release_windows(res, releases):
         win = (res.t >= tr) & (res.t < end)
         off = res.r[win] - target
         away = off[0] / max(np.linalg.norm(off[0]), 1e-12)
@@ -310,6 +307,30 @@ def push_metrics(res, releases, target, band_hz: float | None = None) -> dict:
     }
     if band_hz is not None:
         out["tip_speed_hf_fraction"] = float(max(hf))
+    return out
+
+
+def release_windows(res, releases) -> list[tuple[float, float]]:
+    """``(release, end)`` of each release of a push: until the hand takes hold again, or past the run's end."""
+    starts = np.nonzero(np.diff(res.hand_active.astype(int)) == 1)[0] + 1
+    out = []
+    for tr in releases:
+        later = res.t[starts][res.t[starts] > tr]
+        out.append((float(tr), float(later[0]) if later.size else float(res.t[-1] + 1.0)))
+    return out
+
+
+def recoveries(res, windows) -> list[dict]:
+    """Per window ``(start, end)`` (s): the tip error at its start (``e0_m``, what the controller recovers
+    from) and the tip's peak speed in it (``peak_speed_m_s``)."""
+    speed = np.hypot(*res.dr.T)
+    out = []
+    for start, end in windows:
+        win = (res.t >= start) & (res.t < end)
+        k = int(np.argmax(win))
+        out.append(
+            {"start_s": float(start), "e0_m": float(res.tip_error[k]), "peak_speed_m_s": float(speed[win].max())}
+        )
     return out
 
 

@@ -17,20 +17,25 @@ Objective
     over the arms.
 
 Constraints (each on every arm; ``g <= 0`` holds)
-    ``speed_*``: the tip's peak speed after the step, the switch, the releases and the restart, over
-    ``e0 / lambda_0 (1 + margin)`` (``models/tuning.toml``), less one; ``ripple_*``: the claims'
-    smoothness measure (``tip_speed_ripple_fraction``) after the steps, the switch and the releases
-    over the claims' bound, less one; ``saturation``: the largest share of clipped samples over
-    ``[constraints] saturation_max_fraction``, less one; ``damping``: the least damping ratio of the
-    linearised closed loop (every pole, :func:`pbsm.scenarios.linearize.closed_loop_model`) at the
-    experiments' poses against ``[constraints] damping_min`` (``1 - zeta / zeta_min``; 1 where the law
-    cannot hold a pose in its linear zone; not checked for a plug-in that runs no law of the paper);
-    ``diverged``: the number of runs that went non-finite.  A candidate's violation is the sum of the
-    positive ``g``.
+    ``speed_*``: the tip's peak speed after a large error over the ideal sliding-mode recovery's peak
+    speed ``e0 / lambda_0`` (``[constraints] recovery_time_constant_s``) times the speed factor (default
+    ``1 +`` the claims' threshold margin), less one: after the step and the switch ``e0`` is the
+    reference's jump (the switch's bound adds the new circle's own speed); after each release of a push
+    and after the restart it is the tip error that run starts its recovery from
+    (:func:`pbsm.scenarios.experiments.recoveries`); ``ripple_*``: the claims' smoothness measure
+    (``tip_speed_ripple_fraction``) after the steps, the switch and the releases over the claims' bound,
+    less one; ``saturation``: the largest share of clipped samples over ``[constraints]
+    saturation_max_fraction``, less one; ``damping``: the least damping ratio of the linearised closed
+    loop (every pole, :func:`pbsm.scenarios.linearize.closed_loop_model`) at the experiments' poses
+    against ``[constraints] damping_min`` (``1 - zeta / zeta_min``; 1 where the law cannot hold a pose in
+    its linear zone; not checked for a plug-in that runs no law of the paper); ``diverged``:
+    :data:`DIVERGED_VIOLATION` per run that went non-finite.  A value that is not finite counts as 1
+    (violated).  A candidate's violation is the sum of the positive ``g``.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -44,7 +49,7 @@ from pbsm.scenarios import claims, ensembles, experiments, linearize
 from pbsm.scenarios.ensembles import Budget, Job
 from pbsm.scenarios.simulate import CONTROLLER_KEYS
 
-__all__ = ["Ensemble", "draw_ensemble", "nominal_ensemble", "RUNS", "poses", "evaluate"]
+__all__ = ["Ensemble", "draw_ensemble", "nominal_ensemble", "RUNS", "poses", "speed_factor", "evaluate"]
 
 RUNS = (
     ("circle", "slow"),
@@ -129,18 +134,26 @@ def _jump(ref) -> float:
     return float(np.max(np.hypot(*np.diff(ref.r_d, axis=0).T)))
 
 
-def _speed_bounds(exp: Experiments, tun: Tuning, refs: dict) -> dict[str, float]:
-    """The ideal sliding-mode recovery's peak speed ``e0 / lambda_0`` times ``1 + margin`` (m/s) per
-    experiment (the restart's e0 is its own sag, read from each run: its factor here)."""
-    lam, grow = tun.constraints.recovery_time_constant_s, 1.0 + exp.claims.threshold_margin
+def speed_factor(exp: Experiments) -> float:
+    """The default bound of the peak tip speed after a large error, in units of the ideal recovery's
+    ``e0 / lambda_0``: ``1 +`` the claims' threshold margin."""
+    return 1.0 + exp.claims.threshold_margin
+
+
+def _speed_bounds(exp: Experiments, tun: Tuning, refs: dict, factor: float | None = None) -> dict[str, float]:
+    """The ideal sliding-mode recovery's peak speed ``e0 / lambda_0`` times ``factor`` (default
+    :func:`speed_factor`), m/s, for the step and the switch (their e0: the reference's jump; the switch's
+    bound adds the new circle's own speed); for the releases of a push and the restart, whose e0 each run
+    measures (:func:`pbsm.scenarios.experiments.recoveries`), the bound per metre of e0."""
+    lam, grow = tun.constraints.recovery_time_constant_s, speed_factor(exp) if factor is None else factor
     switch = refs[("switch", None)][1]
     after = switch.t >= exp.switch.switch_time_s
     circle_speed = float(np.max(np.hypot(*switch.dr_d[after].T)))
     return {
         "step": grow * _jump(refs[("step", None)][1]) / lam,
         "switch": grow * (_jump(switch) / lam + circle_speed),
-        "push": grow * exp.push.distance_max_m / lam,
-        "restart": grow / lam,  # times the run's own largest error (m)
+        "per_metre": grow / lam,
+        "factor": grow,
     }
 
 
@@ -148,48 +161,67 @@ def _ripple_max() -> float:
     return claims.claim("C6").threshold("ripple_max_fraction")
 
 
+_DELAY_POLE = 1e-12  # |z| below this is a pure delay of the sampled loop (z = 0), not a mode
+
+
 def _min_damping(sys) -> float:
     """The least damping ratio ``-Re s / |s|`` over every pole of a sampled model (delays left out)."""
     z = np.asarray(sys.poles(), dtype=complex)
-    z = z[np.abs(z) > 1e-12]
+    z = z[np.abs(z) > _DELAY_POLE]
     s = np.log(z) / sys.dt
     return float(np.min(-s.real / np.abs(s)))
 
 
-def _linear_damping(ens: Ensemble, controller: Controller, values: dict, where: dict) -> tuple[float | None, str]:
-    """The least damping over the arms and poses (``None`` with a plug-in that runs no law of the paper),
-    and where it is least."""
+def _linear_damping(
+    ens: Ensemble, controller: Controller, candidates: Sequence[dict], where: dict
+) -> list[tuple[float | None, str]]:
+    """Per candidate, the least damping over the arms and poses and where it is least (``None`` with a
+    plug-in that runs no law of the paper; ``-inf`` where the law cannot hold a pose in its linear zone).
+    Arm after arm, every candidate at once: each arm's linear functions are built once."""
     if controller.law is None:
-        return None, "not checked: the controller runs no law of the paper"
-    worst, at = math.inf, ""
+        return [(None, "not checked: the controller runs no law of the paper")] * len(candidates)
+    T = ens.man.sampling.period_s
+    for values in candidates:  # a bad gain is an error, not a pose out of the linear zone
+        controller.parameters(ens.ctl, T, values)
+    worst = [(math.inf, "")] * len(candidates)
     for i, (arm, ctl) in enumerate(zip(ens.arms, ens.ctls, strict=True)):
         for name, q in where.items():
-            try:
-                cl = linearize.closed_loop_model(arm, ctl, controller.name, q, gains=values)
-                zeta = _min_damping(cl)
-            except ValueError:
-                zeta = -math.inf  # the law cannot hold the pose in its linear zone
-            if zeta < worst:
-                worst, at = zeta, f"arm {i}, {name}"
-    return worst, at
+            for c, values in enumerate(candidates):
+                try:
+                    zeta = _min_damping(linearize.closed_loop_model(arm, ctl, controller, q, gains=values))
+                except ValueError:  # the law at rest beyond its limit: the pose is outside its linear zone
+                    zeta = -math.inf
+                if not zeta >= worst[c][0]:  # NaN counts as the worst
+                    worst[c] = (zeta, f"arm {i}, {name}")
+    return worst
 
 
 def _percentile(values: Sequence[float], q: float) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q))
 
 
+def _recovery_ratio(recs: list[dict], per_metre: float) -> float:
+    """The largest peak speed after a large error over its bound ``per_metre * e0`` (runs without an error
+    to recover from, ``e0 = 0``, have nothing to bound)."""
+    ratios = [r["peak_speed_m_s"] / (per_metre * r["e0_m"]) for rec in recs for r in rec["recoveries"] if r["e0_m"] > 0]
+    return max(ratios, default=0.0)
+
+
+DIVERGED_VIOLATION = 1e3
+"""A run that went non-finite counts this much violation: more than any finite candidate's (whose
+constraints are ratios of measured values to their bounds, of order 1-10), so that the feasibility rule
+ranks a diverging candidate after every stable one."""
+
+
 def _score(ens: Ensemble, tun: Tuning, bounds: dict, per_arm: dict, damping) -> dict:
     """Objective, constraints and violation of one candidate from its runs' records on every arm."""
     diverged = sum(rec is None for recs in per_arm.values() for rec in recs)
-    cons = {"diverged": float(diverged)}
-    values: dict = {"diverged_runs": diverged}
-    if diverged:
-        values["objective_mm"] = None
-        cons.update({k: math.nan for k in ("speed", "ripple", "saturation")})
-    else:
+    cons = {"diverged": DIVERGED_VIOLATION * diverged}
+    values: dict = {"diverged_runs": diverged, "objective_mm": None}
+    if not diverged:
 
         def m(run, key):
-            return [rec["metrics"][key] for rec in per_arm[run]]
+            return [rec["metrics"][key] for rec in per_arm[run] if rec["metrics"][key] is not None]
 
         q = tun.objective.percentile
         slow, fast = m(("circle", "slow"), "rms_error_mm"), m(("circle", "fast"), "rms_error_mm")
@@ -199,41 +231,36 @@ def _score(ens: Ensemble, tun: Tuning, bounds: dict, per_arm: dict, damping) -> 
         speeds = {
             "step": max(m(("step", None), "peak_tip_speed_m_s")),
             "switch": max(m(("switch", None), "peak_tip_speed_after_switch_m_s")),
-            "push": max(m(("push", None), "peak_tip_speed_after_release_m_s")),
         }
-        restart = [
-            r["metrics"]["peak_tip_speed_m_s"] / (bounds["restart"] * 1e-3 * r["metrics"]["max_error_mm"])
-            for r in per_arm[("fault", "restart")]
-        ]
         ratios = {k: v / bounds[k] for k, v in speeds.items()}
-        ratios["restart"] = max(restart)
+        ratios["push"] = _recovery_ratio(per_arm[("push", None)], bounds["per_metre"])
+        ratios["restart"] = _recovery_ratio(per_arm[("fault", "restart")], bounds["per_metre"])
+        step_ripples = m(("step", None), "tip_speed_ripple_fraction") + m(
+            ("step", None), "tip_speed_ripple_down_fraction"
+        )
         ripples = {
-            "step": max(
-                max(m(("step", None), "tip_speed_ripple_fraction")),
-                max(v for v in m(("step", None), "tip_speed_ripple_down_fraction") if v is not None),
-            ),
+            "step": max(step_ripples),
             "switch": max(m(("switch", None), "tip_speed_ripple_fraction")),
             "push": max(m(("push", None), "tip_speed_ripple_fraction")),
         }
         saturation = max(rec["metrics"]["pressure_saturation_fraction"] for recs in per_arm.values() for rec in recs)
         values.update({f"peak_speed_{k}_m_s": v for k, v in speeds.items()})
-        values["peak_speed_restart_ratio"] = ratios["restart"]
+        values.update({f"speed_ratio_{k}": r * bounds["factor"] for k, r in ratios.items()})
+        # the worst recovery, in units of the ideal one's peak speed e0 / lambda_0 (the bound's factor out)
+        values["recovery_speed_ratio"] = max(ratios.values()) * bounds["factor"]
         values.update({f"ripple_{k}": v for k, v in ripples.items()})
         values["saturation_fraction"] = saturation
         cons.update({f"speed_{k}": r - 1.0 for k, r in ratios.items()})
         cons.update({f"ripple_{k}": v / _ripple_max() - 1.0 for k, v in ripples.items()})
-        cons["saturation"] = (
-            saturation / tun.constraints.saturation_max_fraction - 1.0
-            if tun.constraints.saturation_max_fraction > 0
-            else (1.0 if saturation > 0 else -1.0)
-        )
-        cons = {k: v for k, v in cons.items() if not (isinstance(v, float) and math.isnan(v))}
+        limit = tun.constraints.saturation_max_fraction
+        cons["saturation"] = saturation / limit - 1.0 if limit > 0 else (1.0 if saturation > 0 else -1.0)
     zeta, where = damping
-    values["min_damping"] = None if zeta is None else (None if math.isinf(zeta) else zeta)
+    values["min_damping"] = None if zeta is None or not math.isfinite(zeta) else zeta
     values["min_damping_at"] = where
     if zeta is not None:
         zmin = tun.constraints.damping_min
-        cons["damping"] = 1.0 if math.isinf(zeta) else ((1.0 - zeta / zmin) if zmin > 0 else -zeta)
+        cons["damping"] = (1.0 - zeta / zmin if zmin > 0 else -zeta) if math.isfinite(zeta) else 1.0
+    cons = {k: (float(v) if math.isfinite(v) else 1.0) for k, v in cons.items()}  # not finite: violated
     violation = float(sum(max(0.0, v) for v in cons.values()))
     return {
         "objective": values["objective_mm"],
@@ -253,15 +280,19 @@ def evaluate(
     budget: Budget | None = None,
     client=None,
     progress: Callable | None = None,
+    speed_factor: float | None = None,
 ) -> list[dict]:
     """Measure each candidate (``{name: value}`` of ``space``, :class:`pbsm.synthesis.space.SearchSpace`)
     on every arm of ``ens``: one record per candidate, ``{"objective", "feasible", "violation",
-    "constraints", "values"}`` (see the module docstring).  ``budget`` gives the blocks' width and
+    "constraints", "values"}`` (see the module docstring).  ``speed_factor`` replaces the default bound
+    of the recovery speeds, :func:`speed_factor` times ``e0 / lambda_0``.  ``budget`` gives the blocks' width and
     threads; with a Dask ``client`` every block is a task on its workers.  ``progress`` wraps the runs."""
     budget = budget if budget is not None else Budget()
     man, ctl, exp = ens.man, ens.ctl, ens.exp
     refs = _references(man, exp)
-    bounds = _speed_bounds(exp, tun, refs)
+    if speed_factor is not None and not (math.isfinite(speed_factor) and speed_factor > 0):
+        raise ValueError(f"speed factor {speed_factor!r} is not allowed; it must be a finite number > 0")
+    bounds = _speed_bounds(exp, tun, refs, speed_factor)
     mu = np.asarray(ctl.model_error.vector(1.0), dtype=float)
     vectors = [space.vector(c) for c in candidates]
     tasks = []
@@ -276,6 +307,7 @@ def evaluate(
             "fault": which if e == "fault" else None,
             "overrides": {},
             "kind": "run",
+            "recoveries": e in ("push", "fault"),
         }
         jobs = [
             Job(i, arm, np.asarray(ens.theta[i], dtype=float), vec, mu, {**meta, "candidate": c}, ens.ctls[i])
@@ -296,20 +328,19 @@ def evaluate(
                 ens.keys,
                 budget.width,
                 budget.threads,
-                lambda job, res: experiments.report(res, exp),
+                functools.partial(ensembles.reduce_run, exp),
                 ensembles.diverged_run,
             )
     else:
         refs_by_task = {(e, which): refs[(e, which)][1] for e, which in RUNS}
-        got = ensembles._on_client(
+        got = ensembles.on_client(
             client, man, ctl, exp, ens.keys, budget, tasks, progress, refs_by_task, ensembles.diverged_run
         )
         results = {(e, which): got[(controller.name, e, which)] for e, which in RUNS}
-    where = poses(man, exp)
+    damping = _linear_damping(ens, controller, [dict(c) for c in candidates], poses(man, exp))
     out = []
-    for c, values in enumerate(candidates):
-        n = ens.size  # the jobs of every run are candidate after candidate, arm after arm
+    n = ens.size  # the jobs of every run are candidate after candidate, arm after arm (on Dask too)
+    for c in range(len(candidates)):
         per_arm = {key: recs[c * n : (c + 1) * n] for key, recs in results.items()}
-        damping = _linear_damping(ens, controller, dict(values), where)
-        out.append(_score(ens, tun, bounds, per_arm, damping))
+        out.append(_score(ens, tun, bounds, per_arm, damping[c]))
     return out

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pbsm import atomic
 from pbsm.control.controllers import PAPER_CONTROLLERS, Controller
 from pbsm.params import Controllers, Experiments, Manipulator, Tuning, provenance_table
 from pbsm.scenarios.ensembles import Budget
@@ -50,6 +51,7 @@ __all__ = [
     "header",
     "read_log",
     "check_budget",
+    "evaluations",
     "tune",
     "tuned_toml",
 ]
@@ -82,6 +84,7 @@ def header(
     seed: int,
     budget: int,
     popsize: int,
+    speed_factor: float | None = None,
 ) -> dict:
     """Everything that determines a tuning's result, as the log's first line."""
     return {
@@ -97,6 +100,7 @@ def header(
         "budget": int(budget),
         "popsize": int(popsize),
         "sigma0": tun.optimiser.sigma0,
+        "speed_factor": evaluation.speed_factor(exp) if speed_factor is None else float(speed_factor),
         "settings": {
             "model": _digest(man),
             "controllers": _digest(ctl),
@@ -185,12 +189,21 @@ def _json_safe(record: dict) -> dict:
 def check_budget(space: SearchSpace, budget: int) -> int:
     """The population of a tuning of ``space`` with ``budget`` evaluations (CMA-ES's default, at most the
     budget), or a one-line ``ValueError``: a budget below 1, or fewer than two tuned parameters."""
-    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-        raise ValueError(f"budget {budget!r} is not allowed; it must be a positive integer (candidate evaluations)")
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
+        raise ValueError(
+            f"budget {budget!r} is not allowed; it must be an integer >= 2 (candidate evaluations: a generation of "
+            "CMA-ES has two or more)"
+        )
     n = len(space.names)
     if n < 2:
         raise ValueError(f"tuning {n} parameter is not supported; CMA-ES needs two or more (give more --param)")
-    return max(2, min(4 + int(3 * math.log(n)), budget))
+    return min(4 + int(3 * math.log(n)), budget)
+
+
+def evaluations(space: SearchSpace, budget: int) -> int:
+    """How many candidates a tuning of ``budget`` evaluates: whole generations, at most the budget."""
+    popsize = check_budget(space, budget)
+    return (budget // popsize) * popsize
 
 
 def tune(
@@ -206,12 +219,14 @@ def tune(
     client=None,
     progress: Callable | None = None,
     on_estimate: Callable[[float], None] | None = None,
+    speed_factor: float | None = None,
 ) -> TuneResult:
     """Run CMA-ES for ``budget`` candidate evaluations (whole generations) on ``ens``.
 
     ``log``: the log to write (a new file) or, with ``resume``, to replay and continue.  ``progress(n)``
     is called with the number of candidates evaluated after each generation; ``on_estimate(seconds)``
-    once, after the first generation run, with the estimated wall time of the whole budget.  A
+    once, after the first generation run, with the estimated wall time of the whole budget.
+    ``speed_factor``: the bound of the recovery speeds (:func:`pbsm.synthesis.evaluation.evaluate`).  A
     ``KeyboardInterrupt`` stops the search after the evaluations done so far: the result has
     ``interrupted`` set and the best candidate so far.
 
@@ -224,7 +239,7 @@ def tune(
     import cma
 
     popsize = check_budget(space, budget)
-    head = header(space, ens.man, ens.ctl, ens.exp, tun, ens.size, seed, budget, popsize)
+    head = header(space, ens.man, ens.ctl, ens.exp, tun, ens.size, seed, budget, popsize, speed_factor)
     logged: list[dict] = []
     if log is not None:
         log = Path(log)
@@ -263,9 +278,9 @@ def tune(
             if resume:
                 _truncate_partial(log)
                 fh = open(log, "a", encoding="utf-8")
-            else:
-                fh = open(log, "x", encoding="utf-8")
-                _append(fh, [head])
+            else:  # the header complete or no log at all: a kill before it is linked leaves nothing
+                atomic.write_file(log, json.dumps(head, allow_nan=False) + "\n")
+                fh = open(log, "a", encoding="utf-8")
         for g in range(generations):
             t0 = time.perf_counter()
             X = [np.asarray(x, dtype=float) for x in es.ask()]
@@ -282,10 +297,10 @@ def tune(
                 result.replayed += len(X)
             else:  # not logged, or only in part (a kill while the generation was written): run it again
                 t0 = time.perf_counter()
-                records = [
-                    _json_safe(r)
-                    for r in evaluation.evaluate(ens, tun, controller, space, cands, Budget(threads=threads), client)
-                ]
+                found = evaluation.evaluate(
+                    ens, tun, controller, space, cands, Budget(threads=threads), client, speed_factor=speed_factor
+                )
+                records = [_json_safe(r) for r in found]
                 dt = time.perf_counter() - t0
                 evaluation_s += dt
                 if on_estimate is not None and g == result.replayed // len(X):
@@ -305,6 +320,10 @@ def tune(
                 progress(len(result.history))
     except KeyboardInterrupt:
         result.interrupted = True
+    except SystemError as err:  # a Ctrl-C inside CasADi's NumPy conversion surfaces as a SystemError
+        if not _caused_by_interrupt(err):
+            raise
+        result.interrupted = True
     finally:
         if fh is not None:
             fh.close()
@@ -312,6 +331,16 @@ def tune(
     result.wall_s = time.perf_counter() - t_start
     result.evaluation_s, result.optimiser_s = evaluation_s, optimiser_s
     return result
+
+
+def _caused_by_interrupt(err: BaseException) -> bool:
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
 
 
 def _truncate_partial(path: Path) -> None:
@@ -342,13 +371,13 @@ def tuned_toml(result: TuneResult, ctl: Controllers, what: str) -> str:
     rec = best["record"]
     state = "feasible" if rec["feasible"] else f"INFEASIBLE (violation {rec['violation']:.3g})"
     objective = "none" if rec["objective"] is None else f"{rec['objective']:.4g} mm"
-    lines = [
-        f"# {ctrl}: tuned by pbsm tune ({state}; objective {objective}).",
-        f"# {what}",
-        "# Load it with --controllers (it changes only the values below).",
-        "",
-        f"[{table}]",
-    ]
+    use = (
+        "# Load it with --controllers (it changes only the values below)."
+        if ctrl in PAPER_CONTROLLERS
+        else "# A plug-in's parameters: pass them as gains (pbsm.run(..., gains=tomllib.load(f)"
+        f"['{table}'] values)); --controllers holds the paper's controllers only."
+    )
+    lines = [f"# {ctrl}: tuned by pbsm tune ({state}; objective {objective}).", f"# {what}", use, "", f"[{table}]"]
     for name, value in values.items():
         note = f"pbsm tune: {what}; start {result.space.start[result.space.names.index(name)]:g}"
         unit = units.get(name, "")
