@@ -582,3 +582,10 @@ def test_new_gains_or_a_new_pose_build_no_casadi_function(man, ctl, controller, 
     assert built == []
     assert {name: getattr(linearize, name).cache_info().misses for name in CACHED} == misses
     assert not np.allclose(again.A, first.A)
+
+
+def test_a_law_saturated_at_rest_is_a_pose_outside_the_linear_zone(man, ctl):
+    """A limit below the model error's steady correction: the law's output stops following its state before
+    it holds the pose, a one-line ValueError (not a singular-matrix error from Newton's method)."""
+    with pytest.raises(ValueError, match="outside the controller's linear zone"):
+        linearize.closed_loop_model(man, ctl, "method2", np.radians([30.0, -80.0]), gains={"limit": 0.0386, "ki": 6.6})

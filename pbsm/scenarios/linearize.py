@@ -553,7 +553,13 @@ def _rest_state(man: Manipulator, ctl: Controllers, spec: Controller, q: np.ndar
         r = np.asarray(res(a_k, x0, q, gains, mu)).ravel() - target
         if np.max(np.abs(r)) < _REST_TOL_BAR:
             break
-        a_k = a_k - np.linalg.solve(np.asarray(jac_a(a_k + shift, x0, q, g_jac, mu)), r)
+        try:
+            a_k = a_k - np.linalg.solve(np.asarray(jac_a(a_k + shift, x0, q, g_jac, mu)), r)
+        except np.linalg.LinAlgError:  # the law's output no longer moves with its state: it is at its limit
+            raise ValueError(
+                f"{spec.name} at q = {q.tolist()} rad saturates its law before it holds the pose (its output stops "
+                "following its state): the pose is outside the controller's linear zone"
+            ) from None
     else:
         raise RuntimeError(f"{spec.name} has no rest state at q = {q.tolist()}: Newton's method did not converge")
     xc0 = np.concatenate([x0, *([a_k] * copies), q, np.zeros(2)])
