@@ -17,7 +17,15 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from pbsm.control.controllers import MU, N_MODEL_ERROR, controller_gains, get_controller
+from pbsm.control.controllers import (
+    CONTROLLERS,
+    MU,
+    N_MODEL_ERROR,
+    PAPER_CONTROLLERS,
+    Controller,
+    controller_gains,
+    get_controller,
+)
 from pbsm.params import (
     Controllers,
     Experiments,
@@ -27,7 +35,7 @@ from pbsm.params import (
     load_experiments,
     load_manipulator,
 )
-from pbsm.scenarios import experiments, metrics
+from pbsm.scenarios import experiments, metrics, results_cache
 from pbsm.scenarios.simulate import simulate_batch
 
 __all__ = [
@@ -87,6 +95,12 @@ def summarize(values) -> dict:
     return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "worst": float(v.max())}
 
 
+def _stored(spec: Controller) -> bool:
+    """Whether a sweep of ``spec`` may be kept in the results cache: one of the paper's controllers, whose
+    code is the package's (a user's controller is code the cache's key does not see)."""
+    return spec.name in PAPER_CONTROLLERS and CONTROLLERS.get(spec.name) is spec
+
+
 def _batch_metrics(man, ctl, spec, ref, gains, mus, threads, period, after, model_man=None) -> dict:
     """The metrics of the runs of one batch, each reduced as it ends (no time series kept)."""
 
@@ -124,6 +138,11 @@ def model_error_sweep(
     ``distributed.Client`` (see :func:`pbsm.scenarios.distributed.cluster`), runs the batches as tasks
     on its workers instead of here, with results identical run by run.
 
+    Run here, each experiment's runs of one of the paper's controllers are kept in the results cache
+    (:mod:`pbsm.scenarios.results_cache`: keyed by the parameter sets, the controller, its gains, the
+    model errors, the batch size, the threads and the package's code), so that the same sweep asked
+    again (a second ``pbsm reproduce``, the claims and notebook 06's sweep) is read, not run again.
+
     Returns ``{"sweep", "controller", "runs", "seed", "distribution", "experiments": {name:
     {"rms_error_mm": summary, "peak_tip_speed_m_s": summary}}, "model_error_names",
     "per_run": {"model_error": [N_MODEL_ERROR values per run], name: {"rms_error_mm": [...], ...}}}``.
@@ -154,11 +173,31 @@ def model_error_sweep(
             jobs.append((len(contexts) - 1, mus[:, start : start + size]))
     if client is None:
         results = []
-        for i, batch in jobs:
+        for i, name in enumerate(experiments_run):
             ref, period, after = contexts[i]
-            results.append(_batch_metrics(man, ctl, spec, ref, gains, batch, threads, period, after, model_man))
-            if progress is not None:
-                progress(batch.shape[1])
+            batches = [batch for j, batch in jobs if j == i]
+            ran = []
+
+            def compute(ref=ref, period=period, after=after, batches=batches, ran=ran):
+                out = []
+                for batch in batches:
+                    out.append(_batch_metrics(man, ctl, spec, ref, gains, batch, threads, period, after, model_man))
+                    if progress is not None:
+                        progress(batch.shape[1])
+                ran.append(True)
+                return out
+
+            if _stored(spec):  # the runs of one experiment: a function of these inputs and the code alone
+                inputs = {"experiment": name, "controller": spec.name, "gains": gains, "model_errors": mus}
+                inputs |= {"batch_runs": size, "threads": threads, "man": man, "ctl": ctl, "exp": exp}
+                inputs |= {"model_man": model_man}
+                got = results_cache.cached("model-error-sweep", inputs, compute)
+            else:
+                got = compute()
+            if not ran and progress is not None:  # read from the cache: the same progress as if run
+                for batch in batches:
+                    progress(batch.shape[1])
+            results += got
     else:
         from pbsm.scenarios import distributed
 
