@@ -56,8 +56,11 @@ def test_the_wheel_ships_the_data(installed):
         "pbsm/examples/c/pbsmc_demo.c",
         "pbsm/faces/bench/c_loop.c",
         "pbsm/faces/bench/run.py",
+        "pbsm/models/tuning.toml",
+        "pbsm/py.typed",
     ]:
         assert name in names, name
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names), "the MIT licence text ships"
 
 
 def test_the_installed_package_runs_from_outside_the_tree(installed, tmp_path):
@@ -76,6 +79,15 @@ def test_the_installed_package_runs_from_outside_the_tree(installed, tmp_path):
     assert proc.returncode == 0, proc.stderr
     for name in (ROOT / "models" / "generated").iterdir():
         assert (tmp_path / "gen" / name.name).read_bytes() == name.read_bytes(), name.name
+    # without --out, the C shipped inside the installed package is not rewritten unasked
+    env_dir = bin_dir.parent
+    shipped = {p.name: p.read_bytes() for p in env_dir.rglob("pbsm/models/generated/*")}
+    assert shipped
+    proc = subprocess.run([str(bin_dir / "pbsm"), "codegen"], capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert proc.returncode == 2 and "give --out DIR" in proc.stderr and proc.stderr.count("\n") == 1
+    assert {p.name: p.read_bytes() for p in env_dir.rglob("pbsm/models/generated/*")} == shipped
+    version = subprocess.run([str(bin_dir / "pbsm"), "--version"], capture_output=True, text=True, env=env)
+    assert version.returncode == 0 and version.stdout.startswith("pbsm 0.")
     where = subprocess.run(
         [str(bin_dir / "python"), "-c", "import pbsm; print(pbsm.__file__, pbsm.__version__)"],
         capture_output=True,

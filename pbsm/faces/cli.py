@@ -90,6 +90,11 @@ def _codegen(args) -> int:
     from pbsm import params
     from pbsm.faces import codegen
 
+    if args.out is None and not args.force and not (params.MODELS_DIR.parent / "pyproject.toml").is_file():
+        raise UsageError(
+            f"pbsm codegen would rewrite the C shipped inside the installed package ({codegen.DEFAULT_OUT}); "
+            "give --out DIR, or --force to rewrite it there"
+        )
     man, ctl = params.load_manipulator(args.model), params.load_controllers(args.controllers)
     written = codegen.generate(args.out, man=man, force=args.force, ctl=ctl)
     print(f"wrote {len(written)} files to {written[0].parent}")
@@ -668,11 +673,20 @@ def _budget(text: str) -> int:
 
 
 def _parser() -> _Parser:
+    from pbsm import __version__
+
     parser = _Parser(prog="pbsm", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"pbsm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("codegen", help="regenerate the C sources and headers")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default models/generated)")
-    p.add_argument("--force", action="store_true", help="write into a folder that holds other files")
+    p.add_argument(
+        "--out", type=Path, default=None, help="output folder (default models/generated of a source checkout)"
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a folder that holds other files, or into the installed package's models/generated",
+    )
     p.add_argument(
         "--model", type=Path, default=None, help="the arm's file, whole or partial (default models/manipulator.toml)"
     )
