@@ -133,8 +133,10 @@ class PBSMC:
     Examples
     --------
     >>> law = PBSMC(kp=200.0, ki=100.0, kd=10.0, lam=0.4, limit=10.0, T=0.001, dim=2)
-    >>> f = law.step([0.2, 0.0])           # a 20 cm error saturates at the 10 N limit
-    >>> round(float(np.hypot(*f)), 6)
+    >>> forces = [law.step([0.2, 0.0]) for _ in range(100)]  # a 20 cm error held for 0.1 s
+    >>> round(float(np.hypot(*forces[0])), 3)  # the first sample
+    5.087
+    >>> round(float(np.hypot(*forces[-1])), 6)  # within 60 samples the law is at its 10 N limit
     10.0
     >>> law.reset()
     """

@@ -15,7 +15,7 @@ Examples
 >>> runs["metrics"]["step"]["peak_joint_speed_rad_s"]        # doctest: +SKIP
 >>> fig, axes = explorer.figure()                            # doctest: +SKIP
 >>> explorer.draw(axes, runs)                                # doctest: +SKIP
->>> explorer.explorer("method2")                             # doctest: +SKIP  (in a notebook)
+>>> explorer.explorer("method2")  # in a notebook              # doctest: +SKIP
 """
 
 from __future__ import annotations

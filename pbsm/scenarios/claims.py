@@ -12,7 +12,7 @@ nominal arm, and :func:`nominal_claims` does both.
 
 Examples
 --------
->>> from pbsm import claims
+>>> from pbsm.scenarios import claims
 >>> [c.id for c in claims.CLAIMS][:3]
 ['C1', 'C2', 'C3']
 >>> verdicts = claims.nominal_claims()          # doctest: +SKIP

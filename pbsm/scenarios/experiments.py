@@ -2,7 +2,7 @@
 
 Examples
 --------
->>> from pbsm import experiments
+>>> from pbsm.scenarios import experiments
 >>> res = experiments.run("step", "method2")            # doctest: +SKIP
 >>> experiments.report(res)["metrics"]["overshoot_deg"]  # doctest: +SKIP
 """

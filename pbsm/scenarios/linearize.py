@@ -51,7 +51,7 @@ count).
 
 Examples
 --------
->>> from pbsm import linearize
+>>> from pbsm.scenarios import linearize
 >>> from pbsm.params import load_controllers, load_manipulator
 >>> man, ctl = load_manipulator(), load_controllers()
 >>> sys = linearize.plant_model(man, ctl, [0.9, -1.4])
