@@ -134,3 +134,18 @@ def test_cli_reproduce_refuses_a_foreign_folder(tmp_path):
     (tmp_path / "thesis.tex").write_text("mine")
     assert cli.main(["reproduce", "--out", str(tmp_path)]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis.tex"]
+
+
+def test_a_runs_metrics_measure_it_against_the_settings_it_was_run_with():
+    """pbsm.report(pbsm.run(...)) with overrides: the step to 60 deg is measured as a step to 60 deg (the
+    defaults' 70 deg is never reached, so measured against them its rise time would be None)."""
+    import pbsm
+    from pbsm import params
+
+    res = pbsm.run("step", "method2", overrides={"step.q1_high_deg": 60.0})
+    assert res.settings.step.q1_high_deg == 60.0
+    own = pbsm.report(res)["metrics"]
+    given = experiments.report(res, params.apply_overrides({"step.q1_high_deg": 60.0}).exp)["metrics"]
+    default = experiments.report(res, params.load_experiments())["metrics"]
+    assert own == given and own["rise_time_s"] is not None
+    assert default["rise_time_s"] is None

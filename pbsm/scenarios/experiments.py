@@ -209,7 +209,9 @@ def run(
         "fault": fault,
         "overrides": dict(overrides or {}),
     }
-    return simulate(man, ctl, ctrl, ref, params, mu, compiled=compiled, meta=meta, model_man=model_man)
+    res = simulate(man, ctl, ctrl, ref, params, mu, compiled=compiled, meta=meta, model_man=model_man)
+    res.settings = exp  # the settings the run was made with: its metrics measure against them
+    return res
 
 
 def _step_metrics(res: Result, exp: Experiments) -> dict:
@@ -234,6 +236,13 @@ def _step_metrics(res: Result, exp: Experiments) -> dict:
     return {**scored, **out}
 
 
+def _settings(res: Result, exp: Experiments | None) -> Experiments:
+    """``exp``, else the settings ``res`` was made with, else the files of ``models/``."""
+    if exp is not None:
+        return exp
+    return res.settings if getattr(res, "settings", None) is not None else load_experiments()
+
+
 def compute_metrics(res: Result, exp: Experiments | None = None) -> dict:
     """The metrics of design.md for the experiment the result comes from, and more beside them (units
     in the names): for the step both steps (``_down``: the second), the held joint q2 against its
@@ -241,8 +250,9 @@ def compute_metrics(res: Result, exp: Experiments | None = None) -> dict:
     smoothness (``tip_speed_ripple_fraction``: how far the tip error's speed is from rising once and
     falling once; ``tip_speed_hf_fraction``: share of the tip-speed energy above ``[metrics]
     smooth_band_hz``) for the step, the switch and the push, and the Delta-p the regulators deliver
-    beside the command."""
-    exp = exp if exp is not None else load_experiments()
+    beside the command.  ``exp`` defaults to the settings the run was made with (``Result.settings``,
+    overrides included), else the files of ``models/``."""
+    exp = _settings(res, exp)
     name = res.meta["experiment"]
     band = exp.metrics.smooth_band_hz
     out = metrics.common_metrics(res)
@@ -263,8 +273,9 @@ def compute_metrics(res: Result, exp: Experiments | None = None) -> dict:
 def recoveries(res: Result, exp: Experiments | None = None) -> list[dict]:
     """The recoveries from a large error of a push (from each release until the hand takes hold again)
     or of the restart fault (from the controller's start): :func:`pbsm.scenarios.metrics.recoveries`,
-    each with the tip error it starts from and the tip's peak speed after it."""
-    exp = exp if exp is not None else load_experiments()
+    each with the tip error it starts from and the tip's peak speed after it (``exp``: as for
+    :func:`compute_metrics`)."""
+    exp = _settings(res, exp)
     name = res.meta["experiment"]
     if name == "push":
         return metrics.recoveries(res, metrics.release_windows(res, res.events))
@@ -275,7 +286,8 @@ def recoveries(res: Result, exp: Experiments | None = None) -> list[dict]:
 
 
 def report(res: Result, exp: Experiments | None = None) -> dict:
-    """The JSON record: experiment, controller, seed, model error and metrics (None = never reached)."""
+    """The JSON record: experiment, controller, seed, model error and metrics (None = never reached),
+    measured against ``exp`` (default: the settings the run was made with, see :func:`compute_metrics`)."""
     rec = {
         "experiment": res.meta["experiment"],
         "controller": res.meta["controller"],

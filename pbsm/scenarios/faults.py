@@ -240,4 +240,6 @@ def run_healthy(
         "gain_scale": 1.0,
         "overrides": {},
     }
-    return simulate(man, ctl, spec, ref, gains, ctl.model_error.vector(model_error), meta=meta)
+    res = simulate(man, ctl, spec, ref, gains, ctl.model_error.vector(model_error), meta=meta)
+    res.settings = exp  # the settings the twin was made with: its metrics measure against them
+    return res

@@ -30,7 +30,7 @@ from pbsm.control import controller_tick
 from pbsm.control.controller_tick import DIAG, controller_tick_with_model_error, tick_expressions
 from pbsm.control.controllers import MU, N_MODEL_ERROR, Controller, get_controller
 from pbsm.layout import Layout
-from pbsm.params import Controllers, Manipulator, estimates
+from pbsm.params import Controllers, Experiments, Manipulator, estimates
 from pbsm.physics import actuation, arm, plant
 from pbsm.scenarios import trajectories
 
@@ -438,6 +438,9 @@ class Result:
     meta : dict
         What produced the run: ``controller``, ``gains`` (its parameter vector), ``mu`` (the
         model-error vector), ``experiment``, ``seed``, ``model_error``, ``period_s``, ``overrides``...
+    settings : Experiments or None
+        The experiment settings the run was made with (overrides applied), as
+        :func:`pbsm.scenarios.experiments.run` sets them: the metrics measure the run against them.
 
     The flags (``saturated``, ``rejected``, ``sensor_fault``, ``hand_active``) are made from the run's
     outputs when first read (a run whose flags no one reads does not pay for them).
@@ -461,6 +464,7 @@ class Result:
     events: tuple = ()
     meta: dict = field(default_factory=dict)
     outputs: np.ndarray | None = field(default=None, repr=False, compare=False)  # the loop's (N, N_Y) outputs
+    settings: Experiments | None = field(default=None, repr=False, compare=False)
 
     def _outputs_for(self, name: str) -> np.ndarray:
         if self.outputs is None:
