@@ -146,3 +146,16 @@ def remove_orphans(folder: Path, prefix: str = "") -> list[Path]:
         except OSError:
             pass
     return removed
+
+
+def caused_by_interrupt(err: BaseException) -> bool:
+    """Whether ``err`` was caused by a Ctrl-C: a ``KeyboardInterrupt`` in its chain of causes and contexts
+    (one inside CasADi's NumPy conversion surfaces as a ``SystemError``, one inside an extension module's
+    initialisation as an ``ImportError``)."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False

@@ -328,14 +328,14 @@ def _sweep(args) -> int:
     return 0
 
 
-def _positive_int(name: str):
+def _positive_int(name: str, low: int = 1, high: int = 1024, what: str = ""):
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if not 1 <= value <= 1024:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not allowed; it must be from 1 to 1024")
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not allowed; it must be from {low}{what} to {high}")
         return value
 
     return parse
@@ -520,7 +520,7 @@ def _tune(args) -> int:
     from pbsm import params
     from pbsm.control.controllers import get_controller
     from pbsm.faces import report
-    from pbsm.scenarios import claims
+    from pbsm.scenarios import claims, ensembles
     from pbsm.synthesis import evaluation, space, tune
 
     if args.resume is not None and args.log is not None and args.resume.resolve() != args.log.resolve():
@@ -618,8 +618,16 @@ def _tune(args) -> int:
             doc = {"controller": ctrl.name, "tuning": result.header, "best": best, "what": what}
             if not result.interrupted:
                 held = args.held_out if args.held_out is not None else tun.ensemble.held_out_plants
-                doc["comparison"] = _tune_comparison(
-                    ctrl, sp, tun, man, ctl, exp, ens, best["params"], held, client, on_dask, args.speed_factor
+                doc["comparison"] = evaluation.compare(
+                    ens,
+                    tun,
+                    ctrl,
+                    sp,
+                    best["params"],
+                    held,
+                    ensembles.Budget(threads=1 if on_dask else 2),
+                    client,
+                    args.speed_factor,
                 )
             if args.json is not None:
                 _write_json(args.json, doc, args.force)
@@ -638,38 +646,6 @@ def _tune(args) -> int:
         )
         return EXIT_DIVERGED
     return 0
-
-
-def _tune_comparison(
-    ctrl, sp, tun, man, ctl, exp, ens, tuned: dict, n_held: int, client, on_dask: bool, factor=None
-) -> dict:
-    """Table I's (the start's) and the tuned values' records on the nominal arm, the tuning arms and
-    held-out arms never used in tuning."""
-    from pbsm.scenarios.ensembles import Budget
-    from pbsm.synthesis import evaluation
-
-    start = dict(zip(sp.names, sp.start, strict=True))
-    held = evaluation.draw_ensemble(man, ctl, exp, n_held, tun.ensemble.held_out_seed)
-    budget = Budget(threads=1 if on_dask else 2)
-    out = {}
-    for label, e in (("nominal", evaluation.nominal_ensemble(man, ctl, exp)), ("tuning", ens), ("held_out", held)):
-        start_rec, tuned_rec = evaluation.evaluate(
-            e, tun, ctrl, sp, [start, tuned], budget, client, speed_factor=factor
-        )
-        out[label] = {"arms": e.size, "seed": e.seed, "start": start_rec, "tuned": tuned_rec}
-    return out
-
-
-def _budget(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"budget {text!r} is not an integer") from None
-    if not 2 <= value <= 10**6:
-        raise argparse.ArgumentTypeError(
-            f"budget {text!r} is not allowed; it must be from 2 (a generation of CMA-ES) to 1000000 candidates"
-        )
-    return value
 
 
 def _parser() -> _Parser:
@@ -760,7 +736,12 @@ def _parser() -> _Parser:
         help="tune only these parameters (repeatable), with their declared bounds or LOW:HIGH (default: all declared)",
     )
     p.add_argument("--plants", type=_positive_int("plants"), default=None, help="arms to tune on (models/tuning.toml)")
-    p.add_argument("--budget", type=_budget, default=None, help="candidate evaluations (models/tuning.toml)")
+    p.add_argument(
+        "--budget",
+        type=_positive_int("budget", 2, 10**6, " (a generation of CMA-ES)"),
+        default=None,
+        help="candidate evaluations (models/tuning.toml)",
+    )
     p.add_argument("--seed", type=_seed, default=None, help="seed of the arms and the optimiser (models/tuning.toml)")
     p.add_argument(
         "--speed-factor",
@@ -799,16 +780,6 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"pbsm: warning: {' '.join(str(message).split())}", file=sys.stderr if file is None else file)
 
 
-def _caused_by_interrupt(err: BaseException) -> bool:
-    seen = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, KeyboardInterrupt):
-            return True
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return False
-
-
 def _diverged(err: BaseException) -> bool:
     sim = sys.modules.get("pbsm.scenarios.simulate")  # not imported: nothing was simulated
     return sim is not None and isinstance(err, sim.DivergenceError)
@@ -831,7 +802,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except (SystemError, ImportError) as err:  # a Ctrl-C inside CasADi's NumPy conversion surfaces as a
         # SystemError, one inside the initialisation of an extension module (SciPy's, say) as an ImportError
-        if not _caused_by_interrupt(err):
+        if not atomic.caused_by_interrupt(err):
             raise
         print("pbsm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

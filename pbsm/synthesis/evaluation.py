@@ -49,7 +49,7 @@ from pbsm.scenarios import claims, ensembles, experiments, linearize
 from pbsm.scenarios.ensembles import Budget, Job
 from pbsm.scenarios.simulate import CONTROLLER_KEYS
 
-__all__ = ["Ensemble", "draw_ensemble", "nominal_ensemble", "RUNS", "poses", "speed_factor", "evaluate"]
+__all__ = ["Ensemble", "draw_ensemble", "nominal_ensemble", "RUNS", "poses", "speed_factor", "evaluate", "compare"]
 
 RUNS = (
     ("circle", "slow"),
@@ -343,4 +343,29 @@ def evaluate(
     for c in range(len(candidates)):
         per_arm = {key: recs[c * n : (c + 1) * n] for key, recs in results.items()}
         out.append(_score(ens, tun, bounds, per_arm, damping[c]))
+    return out
+
+
+def compare(
+    ens: Ensemble,
+    tun: Tuning,
+    controller: Controller,
+    space,
+    tuned: dict,
+    held_out: int,
+    budget: Budget | None = None,
+    client=None,
+    speed_factor: float | None = None,
+) -> dict:
+    """The start's (Table I's) and the ``tuned`` values' records on the nominal arm, the tuning arms
+    ``ens`` and ``held_out`` arms never used in tuning (``[ensemble] held_out_seed``):
+    ``{label: {"arms", "seed", "start", "tuned"}}`` for ``nominal``, ``tuning`` and ``held_out``."""
+    start = dict(zip(space.names, space.start, strict=True))
+    held = draw_ensemble(ens.man, ens.ctl, ens.exp, held_out, tun.ensemble.held_out_seed)
+    out = {}
+    for label, e in (("nominal", nominal_ensemble(ens.man, ens.ctl, ens.exp)), ("tuning", ens), ("held_out", held)):
+        start_rec, tuned_rec = evaluate(
+            e, tun, controller, space, [start, tuned], budget, client, speed_factor=speed_factor
+        )
+        out[label] = {"arms": e.size, "seed": e.seed, "start": start_rec, "tuned": tuned_rec}
     return out

@@ -321,7 +321,7 @@ def tune(
     except KeyboardInterrupt:
         result.interrupted = True
     except SystemError as err:  # a Ctrl-C inside CasADi's NumPy conversion surfaces as a SystemError
-        if not _caused_by_interrupt(err):
+        if not atomic.caused_by_interrupt(err):
             raise
         result.interrupted = True
     finally:
@@ -331,16 +331,6 @@ def tune(
     result.wall_s = time.perf_counter() - t_start
     result.evaluation_s, result.optimiser_s = evaluation_s, optimiser_s
     return result
-
-
-def _caused_by_interrupt(err: BaseException) -> bool:
-    seen = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, KeyboardInterrupt):
-            return True
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return False
 
 
 def _truncate_partial(path: Path) -> None:
