@@ -372,3 +372,19 @@ def test_a_kill_before_the_header_leaves_no_log_and_same_paths_are_refused(tmp_p
     assert main([*base, "--resume", str(log), "--log", str(tmp_path / "y.log")]) == 2
     assert "continues that log" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing was written by a refused command
+
+
+def test_the_recovery_bound_passes_the_ideal_recovery_and_fails_a_twice_as_fast_one(man, ctl, exp, tun):
+    """The yardstick of safe recovery, calibrated: the ideal sliding-mode recovery e0 exp(-t/lambda_0) has its
+    peak speed e0/lambda_0 at the start and meets the bound; a recovery twice as fast breaks it."""
+    lam = tun.constraints.recovery_time_constant_s
+    t = np.arange(0.0, 3.0, 0.001)
+    e0 = 0.06
+    ideal = np.abs(np.gradient(e0 * np.exp(-t / lam), t)).max()
+    bounds = {"step": 1.0, "switch": 1.0, "per_metre": evaluation.speed_factor(exp) / lam, "factor": 1.1}
+    ens = evaluation.nominal_ensemble(man, ctl, exp)
+    for peak, holds in ((ideal, True), (2 * e0 / lam, False)):
+        runs = _records()
+        runs[("push", None)][0]["recoveries"] = [{"start_s": 1.0, "e0_m": e0, "peak_speed_m_s": float(peak)}]
+        g = evaluation._score(ens, tun, bounds, runs, (0.2, "here"))["constraints"]["speed_push"]
+        assert (g <= 0) == holds
