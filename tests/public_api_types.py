@@ -1,8 +1,9 @@
-"""The public API as a user's code types it: every name of ``pbsm.__all__`` used as the README uses it.
+"""The public API as a user's code types it: every name of ``pbsm.__all__`` used as the README and
+the documentation use it.
 
 Not a test module (pytest does not collect it) and never run: ``make lint`` type-checks it with mypy
 (``[tool.mypy]`` in ``pyproject.toml``), so that a public function without type hints, or hints that
-disagree with what the README shows, fails the lint.
+disagree with what the README and the documentation show, fails the lint.
 """
 
 from __future__ import annotations

@@ -1,19 +1,40 @@
-"""The documentation site's sources stay in step with the README (the build itself is `make docs`, in CI)."""
+"""The documentation site's sources stay in step with the notebooks and the package (the build itself
+is `make docs`, in CI)."""
 
+import json
 import re
 from pathlib import Path
 
-from test_readme import FIGURE_ROW, README
-
 ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+NOTEBOOKS_PAGE = (DOCS / "notebooks.md").read_text()
+FIGURE_ROW = re.compile(r"^\| ([^|]+) \| `(\d\d_\w+\.ipynb)`, cell (\d+) \(`(\w+)`\) \| `([\w.]+)`[^|]*\|$", re.M)
 
 
-def test_the_gallery_shows_the_cells_of_the_readmes_figure_table():
-    gallery = (ROOT / "docs" / "gallery.md").read_text()
+def test_the_figure_table_points_at_real_cells_and_files():
+    from pbsm.faces import plots
+
+    rows = FIGURE_ROW.findall(NOTEBOOKS_PAGE)
+    papers = {r[0] for r in rows}
+    assert {f"Fig. {n}" for n in range(2, 17)} <= papers and "Table I" in papers
+    written = {f"{name}.png" for name in plots.MODEL_FIGURES} | {"summary.md"}
+    written |= {"comparison_all_controllers.png", "comparison_metrics.png", "comparison_push_filmstrip.png"}
+    for paper, notebook, index, cell_id, result in rows:
+        cells = json.loads((ROOT / "notebooks" / notebook).read_text())["cells"]
+        assert cells[int(index)]["id"] == cell_id, (paper, notebook, index)
+        assert cells[int(index)]["cell_type"] == "code" and cells[int(index)]["outputs"], (paper, cell_id)
+        number = re.fullmatch(r"Fig\. (\d+)", paper)
+        if number:  # a paper figure: the file of reproduce named after it
+            assert result.startswith(f"fig{int(number.group(1)):02d}_"), (paper, result)
+        assert result in written or re.fullmatch(r"fig(0[5-9]|1[0-6])_\w+\.png", result), (paper, result)
+
+
+def test_the_gallery_shows_the_cells_of_the_figure_table():
+    gallery = (DOCS / "gallery.md").read_text()
     shown = re.findall(r"^## (Fig\. \d+)\n\n:::\{notebook-figure\} (\d\d_\w+) (\w+)$", gallery, flags=re.M)
     table = [
         (paper, notebook.removesuffix(".ipynb"), cell_id)
-        for paper, notebook, _, cell_id, _ in FIGURE_ROW.findall(README)
+        for paper, notebook, _, cell_id, _ in FIGURE_ROW.findall(NOTEBOOKS_PAGE)
     ]
     assert shown == [row for row in table if row[0].startswith("Fig. ")]
     assert [row[0] for row in shown] == [f"Fig. {n}" for n in range(2, 17)]

@@ -1,5 +1,6 @@
 """The stored notebooks as nbval and a reader meet them: figures drawn by the inline backend whatever
-``MPLBACKEND`` says, and a stable id on every cell (the README's figure table names cells by id)."""
+``MPLBACKEND`` says, and a stable id on every cell (the figure table of docs/notebooks.md
+names cells by id)."""
 
 import json
 from pathlib import Path

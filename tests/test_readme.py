@@ -1,5 +1,6 @@
 """Every code block of the README and of the documentation's pages runs as printed: Python blocks in a
-fresh interpreter, shell blocks in bash."""
+fresh interpreter, shell blocks in bash.  The README shows the set-up, one Python and one command-line
+example; the rest of the reference text, with its blocks, is in the pages of docs/ (``make docs``)."""
 
 import os
 import re
@@ -42,7 +43,7 @@ def _blocks(kind):
 def test_the_readme_and_the_pages_have_code_blocks():
     in_readme = [lang for lang, _ in fenced_blocks(README)]
     assert in_readme.count("python") >= 1 and in_readme.count("sh") >= 1
-    # as many as the README holds
+    # as many as the README held before its reference text moved into the site's pages
     assert len(_blocks("python")) >= 6 and len(_blocks("sh")) >= 7
 
 
@@ -75,26 +76,3 @@ def test_shell_block_runs(body):
     finally:
         for name in sorted(_untracked() - before, reverse=True):  # what the commands wrote: not the user's files
             (ROOT / name).unlink(missing_ok=True)
-
-
-FIGURE_ROW = re.compile(r"^\| ([^|]+) \| `(\d\d_\w+\.ipynb)`, cell (\d+) \(`(\w+)`\) \| `([\w.]+)`[^|]*\|$", re.M)
-
-
-def test_the_figure_table_points_at_real_cells_and_files():
-    import json
-
-    from pbsm.faces import plots
-
-    rows = FIGURE_ROW.findall(README)
-    papers = {r[0] for r in rows}
-    assert {f"Fig. {n}" for n in range(2, 17)} <= papers and "Table I" in papers
-    written = {f"{name}.png" for name in plots.MODEL_FIGURES} | {"summary.md"}
-    written |= {"comparison_all_controllers.png", "comparison_metrics.png", "comparison_push_filmstrip.png"}
-    for paper, notebook, index, cell_id, result in rows:
-        cells = json.loads((ROOT / "notebooks" / notebook).read_text())["cells"]
-        assert cells[int(index)]["id"] == cell_id, (paper, notebook, index)
-        assert cells[int(index)]["cell_type"] == "code" and cells[int(index)]["outputs"], (paper, cell_id)
-        number = re.fullmatch(r"Fig\. (\d+)", paper)
-        if number:  # a paper figure: the file of reproduce named after it
-            assert result.startswith(f"fig{int(number.group(1)):02d}_"), (paper, result)
-        assert result in written or re.fullmatch(r"fig(0[5-9]|1[0-6])_\w+\.png", result), (paper, result)

@@ -473,16 +473,16 @@ def test_warnings_do_not_leak_from_the_vm_fallback_into_later_tests():
         assert compile.c_compiler() is None or isinstance(compile.c_compiler(), str)
 
 
-# ---------------------------------------------------------------- README
-def _readme_error_block():
-    text = (ROOT / "README.md").read_text()
+# ---------------------------------------------------------------- the exit codes of docs/cli.md
+def _docs_error_block():
+    text = (ROOT / "docs" / "cli.md").read_text()
     section = text.split("## Errors and exit codes", 1)[1].split("\n## ", 1)[0]
     (block,) = re.findall(r"^```sh\n(.*?)^```", section, flags=re.S | re.M)
     return block
 
 
-def test_the_readme_error_commands_give_the_exit_status_they_show():
-    block = _readme_error_block()
+def test_the_documented_error_commands_give_the_exit_status_they_show():
+    block = _docs_error_block()
     expected = re.findall(r"\|\| test \$\? -eq (\d)$", block, flags=re.M)
     assert sorted(set(expected)) == ["2", "3"]
     proc = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=ROOT, capture_output=True, text=True)

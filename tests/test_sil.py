@@ -16,10 +16,12 @@ TOLERANCE_M = 1e-9  # the tick and the plant are the simulation's own functions:
 pytestmark = pytest.mark.skipif(compile.c_compiler() is None, reason="no C compiler")
 
 
-def _readme_section() -> str:
-    text = (ROOT / "README.md").read_text()
+def _docs_section() -> str:
+    """The documentation's section on the complete controller (docs/topics/codegen.md), to its end."""
+    text = (ROOT / "docs" / "topics" / "codegen.md").read_text()
     start = text.index("### The complete controller in a real-time loop")
-    return text[start : text.index("\n## ", start)]
+    end = text.find("\n## ", start)
+    return text[start : end if end >= 0 else len(text)]
 
 
 @pytest.fixture(scope="module")
@@ -72,16 +74,16 @@ def test_sil_refuses_a_bad_input_file(tmp_path, exe):
         sil.inputs("push")
 
 
-def test_readme_excerpts_are_the_example_source():
+def test_the_docs_excerpts_are_the_example_source():
     source = sil.SIL_SOURCE.read_text()
-    blocks = re.findall(r"```c\n(.*?)```", _readme_section(), flags=re.S)
+    blocks = re.findall(r"```c\n(.*?)```", _docs_section(), flags=re.S)
     assert len(blocks) == 2
     for block in blocks:
         assert block in source
 
 
-def test_readme_commands_run_as_printed(tmp_path, python_tips):
-    (block,) = re.findall(r"```sh\n(.*?)```", _readme_section(), flags=re.S)
+def test_the_docs_commands_run_as_printed(tmp_path, python_tips):
+    (block,) = re.findall(r"```sh\n(.*?)```", _docs_section(), flags=re.S)
     for name in ("models", "examples", ".venv"):
         (tmp_path / name).symlink_to(ROOT / name)
     for line in block.strip().splitlines():

@@ -1,4 +1,4 @@
-"""The README's command that builds the C example, run exactly as printed there."""
+"""The command that builds the C example (docs/topics/codegen.md), run exactly as printed there."""
 
 from __future__ import annotations
 
@@ -17,16 +17,19 @@ from pbsm.faces import cdemo
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _readme_build_command() -> str:
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+PAGE = ROOT / "docs" / "topics" / "codegen.md"
+
+
+def _docs_build_command() -> str:
+    text = PAGE.read_text(encoding="utf-8")
     found = re.findall(r"Build it with `(gcc [^`]+)`", text)
-    assert len(found) == 1, f"expected one 'Build it with `gcc ...`' in README.md, found {len(found)}"
+    assert len(found) == 1, f"expected one 'Build it with `gcc ...`' in {PAGE.name}, found {len(found)}"
     return found[0]
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None, reason="the README's command needs gcc")
-def test_readme_c_build_command_builds_a_demo_that_runs_the_law(tmp_path):
-    command = _readme_build_command()
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="the command needs gcc")
+def test_the_documented_c_build_command_builds_a_demo_that_runs_the_law(tmp_path):
+    command = _docs_build_command()
     # run from a folder that sees the repository's files under the same relative paths, so the
     # build product (a.out) lands there and not in the checkout
     for name in ("models", "examples"):
