@@ -1,9 +1,12 @@
-"""The documentation site's sources stay in step with the notebooks and the package (the build itself
-is `make docs`, in CI)."""
+"""The documentation site's sources stay in step with the README, the notebooks and the package (the
+build itself is `make docs`, in CI): the README shows the claims table of the claims page and links to
+every page of the site."""
 
 import json
 import re
 from pathlib import Path
+
+from test_readme import README
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -38,3 +41,28 @@ def test_the_gallery_shows_the_cells_of_the_figure_table():
     ]
     assert shown == [row for row in table if row[0].startswith("Fig. ")]
     assert [row[0] for row in shown] == [f"Fig. {n}" for n in range(2, 17)]
+
+
+def _claims_table(text):
+    (table,) = re.findall(r"^\| claim \| the paper \|.*?\n(?!\|)", text, flags=re.S | re.M)
+    return table
+
+
+def test_the_readme_shows_the_claims_table_of_the_claims_page():
+    table = _claims_table(README)
+    assert [f"C{n}" for n in range(1, 11)] == re.findall(r"^\| (C\d+) \|", table, flags=re.M)
+    assert table == _claims_table((DOCS / "topics" / "claims.md").read_text())
+
+
+def test_the_readmes_links_resolve_and_reach_every_page_of_the_site():
+    links = re.findall(r"\]\(([^)#\s]+)\)", README)
+    assert links and all((ROOT / link).is_file() for link in links), links
+    pages = {p.relative_to(ROOT).as_posix() for p in [*DOCS.glob("*.md"), *DOCS.glob("topics/*.md"), DOCS / "api.rst"]}
+    # the site's own front pages list the others; every page of reference text is linked from the README
+    assert pages - {"docs/index.md", "docs/topics.md"} <= set(links)
+
+
+def test_no_page_includes_text_of_the_readme():
+    """The reference text lives in the pages; the README is not read by the build, section by heading."""
+    for page in [*DOCS.glob("*.md"), *DOCS.glob("topics/*.md")]:
+        assert "README" not in "".join(re.findall(r"^```\{include\}.*$", page.read_text(), flags=re.M)), page
