@@ -466,20 +466,24 @@ def _vm(functions: Sequence[ca.Function], loops: Mapping[str, tuple[ca.Function,
 
 
 def compile_functions(
-    functions: Sequence[ca.Function], libname: str, loops: Mapping[str, tuple[ca.Function, int]] | None = None
+    functions: Sequence[ca.Function],
+    libname: str,
+    loops: Mapping[str, tuple[ca.Function, int]] | None = None,
+    cflags: Sequence[str] = CFLAGS,
 ) -> dict[str, ca.Function]:
     """Compile ``functions`` into one cached shared library and load each with ``ca.external``.
 
     ``loops`` maps a name to ``(step, n)``: the library also holds that loop of ``n`` calls of
     ``step`` (:func:`loop_source`; ``step`` is compiled with it), loaded under that name (in the VM,
-    ``step.mapaccum(name, n, [0], [0])``, the same function).
+    ``step.mapaccum(name, n, [0], [0])``, the same function).  ``cflags`` are the compiler's flags
+    (default :data:`CFLAGS`); they are part of the library's name, like its source.
 
     Returns the functions by name.  A library is loaded only if its size and SHA-256 match the
     stamp written when it was built and no one but its owner can write it; otherwise it is rebuilt.
     An unusable cache folder gives a temporary one; without a working C compiler the functions are
     returned as they are (VM).  Either case gives one :class:`CompileWarning` per process.
     """
-    return _load(functions, libname, loops)[0]
+    return _load(functions, libname, loops, cflags)[0]
 
 
 def compile_loop(step: ca.Function, n: int, name: str, libname: str) -> tuple[ca.Function, LoopSteps | None]:
@@ -495,7 +499,7 @@ def compile_loop(step: ca.Function, n: int, name: str, libname: str) -> tuple[ca
         return fns[name], None
 
 
-def _load(functions, libname, loops) -> tuple[dict[str, ca.Function], Path | None]:
+def _load(functions, libname, loops, cflags: Sequence[str] = CFLAGS) -> tuple[dict[str, ca.Function], Path | None]:
     """The functions by name (:func:`compile_functions`) and the library they were loaded from (None: VM)."""
     loops = dict(loops or {})
     cc = c_compiler()
@@ -504,7 +508,7 @@ def _load(functions, libname, loops) -> tuple[dict[str, ca.Function], Path | Non
     steps = list({id(step): step for step, _ in loops.values() if all(step is not fn for fn in functions)}.values())
     source, _ = generate_source([*functions, *steps], libname)
     source += "".join(loop_source(step, n, name) for name, (step, n) in loops.items())
-    cmd = [cc, *CFLAGS]
+    cmd = [cc, *cflags]
     digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
     name = f"{libname}-{digest}.so"
     names = [*(fn.name() for fn in functions), *loops]
