@@ -11,6 +11,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import assert_one_line_error, run_pbsm
@@ -20,7 +21,8 @@ from hypothesis import strategies as st
 from pbsm import atomic, compile, params
 from pbsm.control.pbsmc import PBSMC, pbsmc_step
 from pbsm.faces import cli, codegen
-from pbsm.scenarios import experiments
+from pbsm.physics import arm
+from pbsm.scenarios import experiments, faults, simulate, trajectories
 from pbsm.scenarios.simulate import DivergenceError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -539,3 +541,103 @@ def test_a_long_run_in_slices_is_the_run_in_one_piece_to_the_bit(monkeypatch):
     with pytest.raises(DivergenceError) as many:
         experiments.run("circle", "method1", overrides={"sampling.period_s": 0.1})
     assert str(many.value) == str(one.value)
+
+
+def _every_reference(man, exp):
+    """A reference of every kind the package builds: the experiments, the faults' and their healthy
+    twins, and a user's joint and tip paths (as functions and as samples)."""
+    refs = {e: experiments.reference(e, man, exp) for e in experiments.EXPERIMENTS}
+    for kind in faults.FAULTS:
+        refs[kind] = experiments.reference("fault", man, exp, fault=kind)
+        refs[f"healthy {kind}"] = faults.healthy_reference(kind, man, exp)
+    Reference = trajectories.Reference
+    joint = np.column_stack([np.linspace(0.5, 1.0, 500), np.linspace(-1.5, -1.0, 500)])
+    refs["joint path"] = Reference.from_joint_path(lambda t: [0.9 + 0.2 * np.sin(t), -1.4 + 0 * t], duration_s=3)
+    refs["joint samples"] = Reference.from_joint_path(joint)
+    refs["tip path"] = Reference.from_tip_path(lambda t: [0.35 + 0.05 * np.cos(t), 0.1 + 0 * t], duration_s=3)
+    refs["tip samples"] = Reference.from_tip_path(trajectories.evaluate_samples(arm.forward_kinematics(man.arm), joint))
+    return refs
+
+
+def _bits(ref) -> list[bytes]:
+    parts = (ref.t, ref.packed(), ref.hand, ref.fault, np.array(ref.events, dtype=float))
+    return [b"" if p is None else p.dtype.str.encode() + str(p.shape).encode() + p.tobytes() for p in parts]
+
+
+def test_a_reference_built_in_slices_is_the_one_built_in_one_piece_to_the_bit(man, exp, monkeypatch):
+    """Every reference is built in slices of samples (so that a Ctrl-C is seen between them): slices of 7
+    give every array of every kind of reference bit for bit, no CasADi function is mapped over more than
+    a slice, and the one-piece evaluation is that of one call of the map over all samples."""
+    whole = _every_reference(man, exp)
+    assert all(len(r) <= trajectories.REFERENCE_SLICE_SAMPLES for r in whole.values())  # one slice each
+    q, fk, jac = whole["circle"].q_d, arm.forward_kinematics(man.arm), arm.jacobian(man.arm)
+    assert np.asarray(fk.map(len(q))(q.T)).T.tobytes() == trajectories.evaluate_samples(fk, q).tobytes()
+    one_call = np.asarray(jac.map(len(q))(q.T)).reshape(2, len(q), 2).transpose(1, 0, 2)  # the (2, 2N) matrix
+    assert one_call.tobytes() == trajectories._matrices(trajectories.evaluate_samples(jac, q), 2).tobytes()
+    widths = []
+    mapped = ca.Function.map
+    monkeypatch.setattr(ca.Function, "map", lambda fn, n, *a: widths.append(n) or mapped(fn, n, *a))
+    monkeypatch.setattr(trajectories, "REFERENCE_SLICE_SAMPLES", 7)
+    trajectories._mapped.cache_clear()  # made again, at the widths of the slices
+    sliced = _every_reference(man, exp)
+    monkeypatch.undo()
+    trajectories._mapped.cache_clear()
+    assert widths and max(widths) <= 7, sorted(set(widths))
+    for name, ref in whole.items():
+        assert _bits(sliced[name]) == _bits(ref), name
+        assert sliced[name].packed() is not None, name  # laid out as the loop reads it
+    assert np.array_equal(simulate.nominal_faults(man, 20), np.tile(simulate.nominal_faults(man, 1), (20, 1)))
+
+
+# the command, which says "building" on stdout once the first slice of its reference is built, and waits
+# for a line on stdin (sent after the SIGINT) before it builds the next; and says "built" if the reference
+# is ever complete
+_BUILDING = """
+import sys
+from pbsm.faces import cli
+from pbsm.scenarios import experiments, trajectories
+evaluate, calls = trajectories.evaluate_samples, []
+def announced(*args):
+    calls.append(None)
+    if len(calls) == 2:
+        print("building", flush=True)
+        sys.stdin.readline()
+    return evaluate(*args)
+trajectories.evaluate_samples = announced
+reference = experiments.reference
+def built(*args, **kwargs):
+    ref = reference(*args, **kwargs)
+    print("built", len(ref), flush=True)
+    return ref
+experiments.reference = built
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_a_ctrl_c_while_a_long_reference_is_built_stops_it_at_the_next_slice(tmp_path, exp):
+    """``run circle`` at a 10 us sample period builds a reference of 2 million samples in slices: a SIGINT
+    sent once the first is built (an event, however busy the machine) ends the command before the next,
+    as a Ctrl-C does (one line, exit 130), and the reference is never complete."""
+    samples = round(exp.circle.n_periods * exp.circle.period_slow_s / 1e-5)
+    assert samples > trajectories.REFERENCE_SLICE_SAMPLES
+    args = ["run", "circle", "--controller", "method2", "--set", "sampling.period_s=1e-5", "--json", "m.json"]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _BUILDING, *args],
+        cwd=tmp_path,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PBSM_NO_RESULT_CACHE": "1"},
+    )
+    for line in proc.stdout:
+        if line == "building\n":
+            break
+    else:
+        proc.wait()
+        raise AssertionError(f"built no second slice (exit {proc.returncode}): {proc.stderr.read()}")
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate("go on\n")  # the slice waits for it: the interrupt was sent before
+    assert proc.returncode in (130, -signal.SIGINT), err
+    assert err.strip().splitlines()[-1] == "pbsm: interrupted" and "Traceback" not in err, err
+    assert "built" not in out and list(tmp_path.iterdir()) == [], out

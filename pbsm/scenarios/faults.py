@@ -169,16 +169,14 @@ def _reference(kind: str, man: Manipulator, exp: Experiments) -> trajectories.Re
     T = man.sampling.period_s
     hint = "a shorter faults.onset_s or faults.observe_s, or a longer sampling.period_s"
     t = trajectories.sample_times(f.onset_s + f.observe_s, T, f"the {kind} fault", hint)
-    n = t.size
-    if kind == "valve-stuck":
-        r_d, dr_d = lowering(man, exp, t, start)
-    else:
-        r_d, dr_d = np.tile([exp.push.target_x_m, exp.push.target_y_m], (n, 1)), np.zeros((n, 2))
-    q_d = arm.inverse_kinematics(man.arm, r_d)
-    jac = np.asarray(arm.jacobian(man.arm).map(n)(q_d.T)).reshape(2, n, 2).transpose(1, 0, 2)
-    dq_d = np.linalg.solve(jac, dr_d[:, :, None])[:, :, 0]
-    sched = nominal_faults(man, n)
-    return trajectories.Reference(t, q_d, dq_d, r_d, dr_d, np.zeros((n, 4)), (start, end), sched)
+
+    def tip(s):
+        if kind == "valve-stuck":
+            return lowering(man, exp, t[s], start)
+        n = len(t[s])
+        return np.tile([exp.push.target_x_m, exp.push.target_y_m], (n, 1)), np.zeros((n, 2))
+
+    return trajectories.cartesian_reference(man.arm, t, tip, events=(start, end), fault=nominal_faults(man, t.size))
 
 
 def healthy_reference(kind: str, man: Manipulator, exp: Experiments) -> trajectories.Reference:

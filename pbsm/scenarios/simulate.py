@@ -109,7 +109,10 @@ def nominal_faults(man: Manipulator, n: int) -> np.ndarray:
         leak_rate=np.zeros(4),
         controller_on=[1.0],
     )
-    return np.tile(row, (n, 1))
+    rows = np.empty((n, row.size))
+    for s in trajectories.sample_slices(n):  # a long run's in slices: a Ctrl-C is seen between them
+        rows[s] = row
+    return rows
 
 
 @functools.lru_cache(maxsize=16)

@@ -18,8 +18,9 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -30,7 +31,27 @@ from pbsm.params import Arm, Circle, Manipulator, Push, Step, Switch, load_manip
 from pbsm.physics import arm
 from pbsm.scenarios import memory
 
-__all__ = ["Reference", "circle", "step", "switch", "push", "hand_force", "circle_point", "sample_times"]
+__all__ = [
+    "Reference",
+    "circle",
+    "step",
+    "switch",
+    "push",
+    "hand_force",
+    "circle_point",
+    "sample_times",
+    "REFERENCE_SLICE_SAMPLES",
+    "sample_slices",
+    "evaluate_samples",
+    "cartesian_reference",
+]
+
+REFERENCE_SLICE_SAMPLES = 1 << 17
+"""Samples of a reference computed in one piece: a longer one is built in slices of this many
+(:func:`sample_slices`), so that Python sees a Ctrl-C between them: at the circle's measured 0.7 us a
+sample, about 0.09 s a slice.  A sample's rows depend on that sample alone, so the slices give the values
+of one piece to the bit.  A reference of one of the paper's experiments (tens of thousands of samples) is
+one slice."""
 
 
 @dataclass(frozen=True)
@@ -171,11 +192,14 @@ class Reference:
         q_d = _sampled(path, t, "joint path", "rad")
         dq_d = _velocity(path, velocity, t, q_d, "joint")
         _check_joint_range(man.arm, t, q_d, "joint path")
-        n = len(t)
-        r_d = np.asarray(arm.forward_kinematics(man.arm).map(n)(q_d.T)).T
-        jac = np.asarray(arm.jacobian(man.arm).map(n)(q_d.T)).reshape(2, n, 2).transpose(1, 0, 2)
-        dr_d = np.einsum("nij,nj->ni", jac, dq_d)
-        return cls(t, q_d, dq_d, r_d, dr_d, np.zeros((n, 4)))
+        fk, jacobian = arm.forward_kinematics(man.arm), arm.jacobian(man.arm)
+        block = np.empty((len(t), 2 * len(cls.PARTS)))
+        for s in sample_slices(len(t)):
+            jac = _matrices(evaluate_samples(jacobian, q_d[s]), 2)
+            block[s, 0:2], block[s, 2:4] = q_d[s], dq_d[s]
+            block[s, 4:6] = evaluate_samples(fk, q_d[s])
+            block[s, 6:8] = np.einsum("nij,nj->ni", jac, dq_d[s])
+        return cls(t, *_parts(block), np.zeros((len(t), 4)))
 
     @classmethod
     def from_tip_path(
@@ -215,16 +239,72 @@ class Reference:
         except ValueError as err:
             raise ValueError(f"tip path: {err}") from None
         _check_joint_range(man.arm, t, q_d, "tip path")
-        return _from_cartesian(man.arm, t, r_d, dr_d)
+        return cartesian_reference(man.arm, t, lambda s: (r_d[s], dr_d[s]))
+
+
+def sample_slices(n: int) -> Iterator[slice]:
+    """The samples ``0..n-1`` in order, in slices of :data:`REFERENCE_SLICE_SAMPLES` (the last one shorter)."""
+    step = REFERENCE_SLICE_SAMPLES
+    for start in range(0, n, step):
+        yield slice(start, min(start + step, n))
+
+
+def evaluate_samples(fn: ca.Function, rows: np.ndarray) -> np.ndarray:
+    """``fn`` (one dense input, one dense output) at every sample: ``rows`` is ``(N, k)``, a sample's input a
+    row (its ``k`` entries in CasADi's column-major order), the result ``(N, m)`` likewise.
+
+    The values of one call of ``fn.map(N)`` on ``rows.T`` to the bit, but through CasADi's buffer
+    interface (no conversion to and from ``DM``, which cost more than the computation) and in
+    :func:`sample_slices`, so that a Ctrl-C is seen between slices."""
+    rows = np.ascontiguousarray(rows, dtype=float)
+    k, m = fn.numel_in(0), fn.numel_out(0)
+    if fn.n_in() != 1 or fn.n_out() != 1 or fn.nnz_in(0) != k or fn.nnz_out(0) != m:
+        raise ValueError(f"{fn.name()}: evaluate_samples takes a function of one dense input to one dense output")
+    if rows.ndim != 2 or rows.shape[1] != k:
+        raise ValueError(f"{fn.name()}: rows of shape {rows.shape}; it takes (N, {k}), a sample's input a row")
+    out = np.empty((rows.shape[0], m))
+    buffers: dict[int, tuple] = {}  # by width: the slices' and the last, shorter one's
+    for s in sample_slices(rows.shape[0]):
+        width = s.stop - s.start
+        if width not in buffers:
+            fn_n = _mapped(fn, width)
+            buffers[width] = (fn_n, *fn_n.buffer())  # the map kept alive with its buffer
+        _, buf, evaluate = buffers[width]
+        buf.set_arg(0, memoryview(rows[s].reshape(-1)))
+        buf.set_res(0, memoryview(out[s].reshape(-1)))
+        evaluate()
+        if buf.ret() != 0:
+            raise RuntimeError(f"evaluating {fn.name()} failed (status {buf.ret()})")
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _mapped(fn: ca.Function, width: int) -> ca.Function:
+    """``fn.map(width)``, made once (making it takes about as long as evaluating it): a reference longer
+    than a slice evaluates the map of a slice once a slice."""
+    return fn.map(width)
+
+
+def _matrices(rows: np.ndarray, size: int) -> np.ndarray:
+    """``(N, size, size)``: the matrices whose column-major entries are the rows of ``rows``."""
+    return rows.reshape(-1, size, size).transpose(0, 2, 1)
+
+
+def _parts(block: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The views ``q_d, dq_d, r_d, dr_d`` of an ``(N, 8)`` block (:meth:`Reference.packed`)."""
+    return tuple(block[:, 2 * i : 2 * i + 2] for i in range(len(Reference.PARTS)))
 
 
 def sample_times(duration_s: float, T: float, what: str, hint: str) -> np.ndarray:
-    """``k T`` for the ``round(duration_s / T)`` samples of a run, refused with one line (naming ``what``
-    and ``hint``: what shortens it) before they are made if the run's time series would need more memory
-    than is available (:func:`pbsm.scenarios.memory.check_samples`)."""
+    """``k T`` for the ``round(duration_s / T)`` samples of a run (made in :func:`sample_slices`), refused
+    with one line (naming ``what`` and ``hint``: what shortens it) before they are made if the run's time
+    series would need more memory than is available (:func:`pbsm.scenarios.memory.check_samples`)."""
     n = round(duration_s / T)
     memory.check_samples(n, duration_s, T, what, hint)
-    return T * np.arange(n)
+    t = np.empty(n)
+    for s in sample_slices(n):
+        t[s] = T * np.arange(s.start, s.stop)
+    return t
 
 
 _DIFF_STEP_S = 1e-5  # central differences of a path given as a function: truncation and rounding near 1e-11
@@ -300,13 +380,31 @@ def _check_joint_range(a: Arm, t: np.ndarray, q_d: np.ndarray, what: str) -> Non
             )
 
 
-def _from_cartesian(a: Arm, t, r_d, dr_d, hand=None, events=()) -> Reference:
-    q_d = arm.inverse_kinematics(a, r_d)
-    jac = arm.jacobian(a).map(len(t))(q_d.T)
-    jac = np.asarray(jac).reshape(2, len(t), 2).transpose(1, 0, 2)
-    dq_d = np.linalg.solve(jac, dr_d[:, :, None])[:, :, 0]
-    hand = np.zeros((len(t), 4)) if hand is None else hand
-    return Reference(t, q_d, dq_d, r_d, dr_d, hand, tuple(events))
+def cartesian_reference(
+    a: Arm,
+    t: np.ndarray,
+    tip: Callable[[slice], tuple[np.ndarray, np.ndarray]],
+    hand: np.ndarray | None = None,
+    events=(),
+    fault: np.ndarray | None = None,
+) -> Reference:
+    """The reference of a tip path at the times ``t``: ``tip(s)`` gives the tip's position and velocity
+    ``(r_d, dr_d)`` (m, m/s; ``(len(t[s]), 2)`` each) at the samples of the slice ``s``, the joint path
+    follows by the arm's inverse kinematics (``q2 <= 0``) and ``dq_d = J(q_d)^-1 dr_d``, computed slice
+    by slice (:func:`sample_slices`).  ``hand`` (default: no hand), ``events`` and ``fault`` as
+    :class:`Reference`'s."""
+    n = len(t)
+    jacobian = arm.jacobian(a)
+    block = np.empty((n, 2 * len(Reference.PARTS)))
+    for s in sample_slices(n):
+        r_d, dr_d = tip(s)
+        q_d = arm.inverse_kinematics(a, r_d)
+        jac = _matrices(evaluate_samples(jacobian, q_d), 2)
+        block[s, 0:2] = q_d
+        block[s, 2:4] = np.linalg.solve(jac, dr_d[:, :, None])[:, :, 0]
+        block[s, 4:6], block[s, 6:8] = r_d, dr_d
+    hand = np.zeros((n, 4)) if hand is None else hand
+    return Reference(t, *_parts(block), hand, tuple(events), fault)
 
 
 def circle_point(c: Circle, phase):
@@ -329,8 +427,13 @@ def circle(a: Arm, c: Circle, period_s: float, T: float) -> Reference:
         "fewer circle.n_periods, a shorter --period or a longer sampling.period_s",
     )
     omega = 2 * math.pi / period_s
-    pts, tangent = circle_point(c, omega * t)
-    return _from_cartesian(a, t, pts, omega * c.diameter_m / 2 * tangent)
+    speed = omega * c.diameter_m / 2
+
+    def tip(s):
+        pts, tangent = circle_point(c, omega * t[s])
+        return pts, speed * tangent
+
+    return cartesian_reference(a, t, tip)
 
 
 def switch(a: Arm, c: Circle, s: Switch, T: float) -> Reference:
@@ -341,11 +444,16 @@ def switch(a: Arm, c: Circle, s: Switch, T: float) -> Reference:
         "the switch",
         "a shorter switch.switch_time_s or switch.after_s, or a longer sampling.period_s",
     )
-    first = t < s.switch_time_s
-    omega = np.where(first, 2 * math.pi / s.period_first_s, 2 * math.pi / s.period_second_s)
-    phase = np.where(first, omega * t, omega * (t - s.switch_time_s))
-    pts, tangent = circle_point(c, phase)
-    return _from_cartesian(a, t, pts, (omega * c.diameter_m / 2)[:, None] * tangent, events=(s.switch_time_s,))
+
+    def tip(sl):
+        ts = t[sl]
+        first = ts < s.switch_time_s
+        omega = np.where(first, 2 * math.pi / s.period_first_s, 2 * math.pi / s.period_second_s)
+        phase = np.where(first, omega * ts, omega * (ts - s.switch_time_s))
+        pts, tangent = circle_point(c, phase)
+        return pts, (omega * c.diameter_m / 2)[:, None] * tangent
+
+    return cartesian_reference(a, t, tip, events=(s.switch_time_s,))
 
 
 def step(a: Arm, s: Step, T: float) -> Reference:
@@ -358,13 +466,16 @@ def step(a: Arm, s: Step, T: float) -> Reference:
     duration = s.settle_s + s.first_switch_s + s.n_switches * s.hold_s
     hint = "fewer step.n_switches, a shorter step.hold_s or a longer sampling.period_s"
     t = sample_times(duration, T, "the step", hint) - s.settle_s
-    n_switched = np.clip(np.floor((t - s.first_switch_s) / s.hold_s + 1e-9) + 1, 0, s.n_switches)
-    high = (n_switched % 2) == 1
-    q_d = np.radians(np.column_stack([np.where(high, s.q1_high_deg, s.q1_low_deg), np.full(t.size, s.q2_deg)]))
-    r_d = np.asarray(arm.forward_kinematics(a).map(t.size)(q_d.T)).T
-    zeros = np.zeros((t.size, 2))
+    fk = arm.forward_kinematics(a)
+    block = np.zeros((t.size, 2 * len(Reference.PARTS)))  # the velocities stay zero
+    for sl in sample_slices(t.size):
+        n_switched = np.clip(np.floor((t[sl] - s.first_switch_s) / s.hold_s + 1e-9) + 1, 0, s.n_switches)
+        high = (n_switched % 2) == 1
+        q1 = np.where(high, s.q1_high_deg, s.q1_low_deg)
+        q_d = np.radians(np.column_stack([q1, np.full(q1.size, s.q2_deg)]))
+        block[sl, 0:2], block[sl, 4:6] = q_d, evaluate_samples(fk, q_d)
     events = tuple(s.first_switch_s + i * s.hold_s for i in range(s.n_switches))
-    return Reference(t, q_d, zeros, r_d, zeros.copy(), np.zeros((t.size, 4)), events)
+    return Reference(t, *_parts(block), np.zeros((t.size, 4)), events)
 
 
 def push(a: Arm, p: Push, T: float, rng: np.random.Generator) -> Reference:
@@ -391,9 +502,9 @@ def push(a: Arm, p: Push, T: float, rng: np.random.Generator) -> Reference:
         hand[active, 2] = p.hand_stiffness_N_m * grip
         hand[active, 3] = p.hand_damping_N_s_m * grip
         releases.append(release)
-    r_d = np.tile(target, (t.size, 1))
-    ref = _from_cartesian(a, t, r_d, np.zeros_like(r_d), hand, releases)
-    return ref
+    return cartesian_reference(
+        a, t, lambda s: (np.tile(target, (len(t[s]), 1)), np.zeros((len(t[s]), 2))), hand, releases
+    )
 
 
 def hand_force(a: Arm, q, dq, hand):
