@@ -19,10 +19,11 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["TEMP_MARK", "check_writable", "write_file", "temp_dir", "remove_orphans"]
+__all__ = ["TEMP_MARK", "check_writable", "write_file", "read_small_file", "temp_dir", "remove_orphans"]
 
 TEMP_MARK = ".pbsm-tmp-"  # temporary names: <prefix>.pbsm-tmp-<pid>-<random>
 _NO_HARD_LINKS = (errno.EPERM, errno.EOPNOTSUPP, errno.ENOSYS, errno.EMLINK)
@@ -120,6 +121,26 @@ def write_file(path: Path, data: str | bytes, force: bool = False, through_links
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def read_small_file(path: Path, max_bytes: int) -> bytes | None:
+    """The bytes of ``path`` if it is a regular file (not a link, a FIFO or a device) of at most
+    ``max_bytes``, else ``None`` (also when it cannot be read): opened without following a link and
+    without blocking, so a file of a cache replaced by a FIFO or a link to ``/dev/zero`` neither hangs
+    nor fills the memory."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
+    except OSError:
+        return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        raw = os.read(fd, max_bytes + 1)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return raw if len(raw) <= max_bytes else None
 
 
 def _naming(err: OSError, path: Path) -> OSError:

@@ -366,21 +366,10 @@ _STAMP_MAX_BYTES = 100  # "<size> <64 hex digits>\n": a stamp is about 80 bytes
 
 def _read_stamp(path: Path) -> str | None:
     """The text of the stamp ``path`` if it is a regular file (not a link, a FIFO or a device) of at most
-    :data:`_STAMP_MAX_BYTES`, else ``None``: opened without following a link and without blocking, so a
-    stamp replaced by a FIFO or a link to ``/dev/zero`` neither hangs nor fills the memory."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
-    except OSError:
-        return None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            return None
-        raw = os.read(fd, _STAMP_MAX_BYTES + 1)
-    except OSError:
-        return None
-    finally:
-        os.close(fd)
-    return raw.decode("ascii", "replace") if len(raw) <= _STAMP_MAX_BYTES else None
+    :data:`_STAMP_MAX_BYTES`, else ``None`` (:func:`pbsm.atomic.read_small_file`: a stamp replaced by a
+    FIFO or a link to ``/dev/zero`` neither hangs nor fills the memory)."""
+    raw = atomic.read_small_file(path, _STAMP_MAX_BYTES)
+    return None if raw is None else raw.decode("ascii", "replace")
 
 
 def _verified(lib: Path) -> bool:

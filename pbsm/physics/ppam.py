@@ -24,17 +24,28 @@ Gauss-Legendre quadrature of these smooth integrands is exact to rounding.
 
 The symbolic plant uses the smooth fit ``f_t ~ c_h / sqrt(eps) + c0 + c1 eps + c2 eps^2 + c3 eps^3``
 and its integral for ``f_v`` (so ``d f_v / d eps = f_t`` holds exactly, as virtual work demands of
-the ideal membrane, and the muscle is conservative).
+the ideal membrane, and the muscle is conservative).  A fit is computed once per machine and kept in
+the build cache (:func:`fit`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
+import importlib.metadata
+import json
 import math
+import os
+import platform
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from pbsm import atomic, compile
 
 __all__ = [
     "membrane_state",
@@ -171,8 +182,82 @@ def fit(l0_over_R: float) -> PPAMFit:
     """Least-squares fit of the exact ``f_t`` (relative error) over :data:`FIT_WINDOW`.
 
     The coefficients are rounded to 12 significant digits so that generated code is stable.
+
+    The fit (500 states of the membrane, each found by a root search of SciPy's, and SciPy's import:
+    together most of a run's start-up) is computed once and kept in the build cache
+    (``ppam/`` of :func:`pbsm.compile.cache_dir`; not with an empty ``PBSM_CACHE_DIR``), keyed by
+    everything that determines it: ``l0_over_R`` to the bit, the source of this module, the versions of
+    Python, NumPy and SciPy, and the machine's architecture.  A stored fit is used only if its key is
+    the one asked for and it is a small regular file holding a whole fit; anything else is computed
+    again and replaced.  A cache that cannot be written is not used.
     """
     _check_ratio(l0_over_R)
+    where = _fit_location(l0_over_R)
+    stored = None if where is None else _read_fit(*where, l0_over_R)
+    if stored is not None:
+        return stored
+    pf = _computed_fit(l0_over_R)
+    if where is not None:
+        _write_fit(*where, pf)
+    return pf
+
+
+_FIT_FILE_MAX_BYTES = 4096  # a stored fit is about 500 bytes
+_SOURCE = Path(__file__)
+
+
+@functools.cache
+def _code() -> dict | None:
+    """What, besides ``l0_over_R``, a fit is a function of: this module's source and what runs it
+    (``None`` if the source or a version cannot be read: then no fit is stored)."""
+    try:
+        source = hashlib.sha256(_SOURCE.read_bytes()).hexdigest()
+        versions = {name: importlib.metadata.version(name) for name in ("numpy", "scipy")}
+    except (OSError, importlib.metadata.PackageNotFoundError):
+        return None
+    return {"source": source, "python": sys.version, "machine": platform.machine(), "versions": versions}
+
+
+def _fit_location(l0_over_R: float) -> tuple[Path, str] | None:
+    """Where the fit of ``l0_over_R`` is kept and its whole key, or ``None`` if it is not kept."""
+    code, raw = _code(), os.environ.get("PBSM_CACHE_DIR")
+    if code is None or (raw is not None and not raw.strip()):
+        return None
+    key = json.dumps({"l0_over_R": float(l0_over_R).hex(), **code}, sort_keys=True)
+    return compile.cache_dir() / "ppam" / f"fit-{hashlib.sha256(key.encode()).hexdigest()[:32]}.json", key
+
+
+def _read_fit(path: Path, key: str, l0_over_R: float) -> PPAMFit | None:
+    """The fit stored at ``path`` under ``key``, or ``None`` if there is none or it is not a whole one."""
+    raw = atomic.read_small_file(path, _FIT_FILE_MAX_BYTES)
+    try:
+        doc = json.loads(raw) if raw is not None else None
+    except (ValueError, RecursionError):  # not JSON, or nested deeper than the parser goes
+        return None
+    if not (isinstance(doc, dict) and doc.get("key") == key and isinstance(doc.get("fit"), dict)):
+        return None
+    values = doc["fit"]
+    numbers = ("c_h", "v0", "max_rel_error_force", "max_rel_error_volume")
+    c = values.get("c")
+    if set(values) != {*numbers, "c"} or not (isinstance(c, list) and len(c) == 4):
+        return None
+    if not all(type(v) is float and math.isfinite(v) for v in [*c, *(values[k] for k in numbers)]):
+        return None
+    return PPAMFit(l0_over_R=l0_over_R, window=FIT_WINDOW, **{k: values[k] for k in numbers}, c=tuple(c))
+
+
+def _write_fit(path: Path, key: str, pf: PPAMFit) -> None:
+    values = {k: v for k, v in dataclasses.asdict(pf).items() if k not in ("l0_over_R", "window")}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic.remove_orphans(path.parent)  # of writers that were killed
+        atomic.write_file(path, json.dumps({"key": key, "fit": values}), force=True, through_links=False)
+    except OSError:
+        pass
+
+
+def _computed_fit(l0_over_R: float) -> PPAMFit:
+    """:func:`fit`, computed."""
     lo, hi = FIT_WINDOW
     # sample densely in k, keep the points inside the window
     ks = 1.0 + np.logspace(-4.0, 4.0, 500)
