@@ -78,10 +78,15 @@ __all__ = [
     "PIDCartesianSearch",
     "PIDJointSearch",
     "Tuning",
+    "IdentificationFit",
+    "IdentificationNoise",
+    "IdentificationSelection",
+    "Identification",
     "load_manipulator",
     "load_controllers",
     "load_experiments",
     "load_tuning",
+    "load_identification",
     "provenance_table",
     "ParameterSets",
     "override",
@@ -96,7 +101,7 @@ __all__ = [
 
 # models/ of the source tree (editable install) or of the installed package
 MODELS_DIR = Path(str(importlib.resources.files("pbsm.models")))
-SOURCES = ("paper", "derived", "estimate", "user", "tuned")
+SOURCES = ("paper", "derived", "estimate", "user", "tuned", "identified")
 DISTRIBUTIONS = ("uniform", "log-uniform")
 _LEAF_KEYS = {"value", "unit", "source", "note"}
 _RANGE_KEYS = {"range", "distribution"}
@@ -728,6 +733,50 @@ class Tuning:
         return {n: (getattr(search, n + "_low"), getattr(search, n + "_high")) for n in names}
 
 
+# --------------------------------------------------------------------------- identification
+@dataclass(frozen=True)
+class IdentificationFit:
+    """How ``pbsm identify`` fits (:mod:`pbsm.identification.fit`): multiple shooting, IPOPT, intervals."""
+
+    shooting_interval_s: float = _q("s", 0.0, 10.0, lo_open=True)
+    max_iterations: int = _q("1", 1, 100000)
+    tolerance: float = _q("1", 0.0, 1.0, lo_open=True)
+    objective_settle: float = _q("1", 0.0, 1e6, lo_open=True)
+    settle_iterations: int = _q("1", 1, 1000)
+    continuity_tolerance: float = _q("1", 0.0, 1.0, lo_open=True)
+    state_damping: float = _q("1", 0.0, 1e12)
+    interval_level: float = _q("1", 0.5, 0.9999)
+    max_minutes: float = _q("min", 0.0, 1e5, lo_open=True)
+    expected_iterations: int = _q("1", 1, 100000)
+
+
+@dataclass(frozen=True)
+class IdentificationNoise:
+    """What the fit assumes of the measurements beside the encoder (whose quantisation the manipulator
+    file gives)."""
+
+    pressure_sensor_bar: float = _q("bar", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class IdentificationSelection:
+    """Which estimates a log identifies (:func:`pbsm.identification.fit.identifiable`)."""
+
+    max_shrinkage: float = _q("1", 0.0, 1.0, lo_open=True)
+    correlation_limit: float = _q("1", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Identification:
+    """System identification settings (``models/identification.toml``): the fit, the noise, the selection."""
+
+    fit: IdentificationFit
+    noise: IdentificationNoise
+    selection: IdentificationSelection
+    provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+    sources: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
+
+
 # --------------------------------------------------------------------------- loading
 def _fail(file: Path | str, key: str, msg: str) -> typing.NoReturn:
     raise ValueError(f"{file}: {key}: {msg}")
@@ -1016,6 +1065,12 @@ def load_tuning(path: Path | str | None = None) -> Tuning:
     return tun
 
 
+def load_identification(path: Path | str | None = None) -> Identification:
+    """Read and validate the identification settings (default ``models/identification.toml``)."""
+    ident, _ = _load(Identification, path, "identification.toml")
+    return ident
+
+
 def load_experiments(path: Path | str | None = None) -> Experiments:
     """Read and validate the experiment definitions (default ``models/experiments.toml``)."""
     exp, file = _load(Experiments, path, "experiments.toml")
@@ -1132,6 +1187,7 @@ _DEFAULT_FILES = {
     Controllers: "controllers.toml",
     Experiments: "experiments.toml",
     Tuning: "tuning.toml",
+    Identification: "identification.toml",
 }
 
 

@@ -762,6 +762,96 @@ def _tune(args) -> int:
     return 0
 
 
+def _identify(args) -> int:
+    import shutil
+    import tempfile
+    import time
+
+    from pbsm import params
+    from pbsm.faces import report
+    from pbsm.identification import fit as ident
+    from pbsm.identification import logs
+    from pbsm.scenarios import provenance
+
+    outputs = [p for p in (args.out, args.json) if p is not None]
+    if len({p.resolve() for p in outputs}) < len(outputs):
+        raise UsageError("--out and --json must be different files")
+    for path in outputs:
+        _refuse_overwrite(path, args.force)
+    man = params.load_manipulator(args.model)
+    settings = params.load_identification(args.identification)
+    log = logs.read_log(args.log, period_s=man.sampling.period_s)
+    start = {}
+    for text in args.start:
+        key, value = params.parse_assignment(text)
+        start[key] = value
+    keys = args.params or None
+    if keys is None:
+        sel = ident.identifiable(log, man, settings)
+        print(
+            f"{len(sel.identified)} of {len(sel.shrinkage)} estimates identified by {args.log} (posterior/prior width "
+            f"at most {sel.max_shrinkage:g}); fitting them"
+        )
+        keys = list(sel.identified)
+    seconds = ident.estimate_seconds(log, man, keys, settings)
+    if seconds > 60 * settings.fit.max_minutes:
+        print(f"pbsm: estimated wall time of the fit: {seconds / 60:.0f} min", file=sys.stderr)
+    t0 = time.monotonic()
+
+    def progress(k: int, f: float) -> None:
+        print(f"pbsm identify: iteration {k}, objective {f:.6g}", file=sys.stderr, flush=True)
+
+    tmp = Path(tempfile.mkdtemp(prefix="pbsm-identify-"))
+    try:
+        try:
+            result = ident.identify(
+                log, man, keys, start, settings, progress=progress, iterations_log=tmp / "ipopt.log"
+            )
+        except ident.FitError as err:
+            kept = (args.out or Path("identified.toml")).with_suffix(".ipopt.log")
+            if (tmp / "ipopt.log").is_file() and not kept.exists():
+                shutil.move(str(tmp / "ipopt.log"), kept)
+                where = f"; IPOPT's log of iterations: {kept}"
+            else:
+                where = ""
+            print(f"pbsm: error: {err}{where}", file=sys.stderr)
+            return EXIT_DIVERGED
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    wall = time.monotonic() - t0
+    print(
+        f"{args.log}: {result.samples} samples, {result.iterations} iterations ({result.status}), angle residual "
+        f"{result.residual_counts:.3g} counts RMS; {result.rank} of {len(result.keys)} combinations identified"
+    )
+    level = f"{100 * result.level:.0f} %"
+    head = f"  {'estimate':44s} {'start':>11s} {'fit':>11s}  {level} interval"
+    print(head + " (from the log alone; with the held estimates)")
+    for key in result.keys:
+        lo, hi = result.intervals[key]
+        dlo, dhi = result.intervals_data[key]
+        print(
+            f"  {key:44s} {report.format_value(result.start[key]):>11s} {report.format_value(result.values[key]):>11s}"
+            f"  [{report.format_value(dlo)}, {report.format_value(dhi)}]; [{report.format_value(lo)}, "
+            f"{report.format_value(hi)}] {result.units[key]}"
+        )
+    for a, b, c in result.cannot_separate:
+        print(f"  not separated: {a} and {b} (correlation {c:+.2f})")
+    if args.out is not None:
+        atomic.write_file(args.out, ident.identified_toml(result), args.force)
+    if args.json is not None:
+        doc = result.to_dict()
+        doc["wall_s"] = round(wall, 1)
+        doc["provenance"] = {
+            "versions": provenance.versions(),
+            "manipulator": [dict(x) for x in man.sources],
+            "identification": [dict(x) for x in settings.sources],
+            "command": ["pbsm", "identify", str(args.log), "--params", *result.keys]
+            + (["--model", str(args.model)] if args.model is not None else []),
+        }
+        _write_json(args.json, doc, args.force)
+    return 0
+
+
 def _tune_command(args, controller: str, plants: int, budget: int, seed: int) -> list[str]:
     """The ``pbsm tune`` arguments of this tuning (the parameter files and ``--set`` are added by
     :func:`_provenance`); the defaults taken from the tuning settings are written out."""
@@ -920,6 +1010,30 @@ def _parser() -> _Parser:
     _json_file(p, "report (the best point; Table I's and the tuned values on nominal, tuning and held-out arms)")
     _param_files(p)
     p.set_defaults(func=_tune)
+    p = sub.add_parser(
+        "identify", help="fit the plant's estimates to a logged experiment (maximum a posteriori, IPOPT)"
+    )
+    p.add_argument("log", type=Path, help="the log: CSV with units in its header, or a netCDF file of pbsm run --save")
+    p.add_argument(
+        "--params",
+        nargs="+",
+        default=None,
+        metavar="KEY",
+        help="the estimates to fit (dotted keys of the manipulator file); default: those the log identifies",
+    )
+    p.add_argument("--start", action="append", default=[], metavar="KEY=VALUE", help="start value of a fitted estimate")
+    p.add_argument(
+        "--model", type=Path, default=None, help="plant file, whole or partial (default models/manipulator.toml)"
+    )
+    p.add_argument(
+        "--identification",
+        type=Path,
+        default=None,
+        help="identification settings, whole or partial (default models/identification.toml)",
+    )
+    p.add_argument("--out", type=Path, default=None, help="write the fitted values as a partial manipulator file")
+    _json_file(p, "fit (values, intervals, correlation, rank, residual)")
+    p.set_defaults(func=_identify)
     p = sub.add_parser(
         "bench", help="time the compiled closed loop against Numba, JAX, python-control, SciPy, NumPy and C"
     )
