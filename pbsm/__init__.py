@@ -40,6 +40,8 @@ if TYPE_CHECKING:  # what a type checker sees of the public names, which load on
         unregister,
     )
     from pbsm.control.pbsmc import PBSMC
+    from pbsm.identification.fit import Fit, identifiable, identified_toml, identify
+    from pbsm.identification.logs import Log, read_log
     from pbsm.params import (
         Controllers,
         Experiments,
@@ -48,6 +50,7 @@ if TYPE_CHECKING:  # what a type checker sees of the public names, which load on
         apply_overrides,
         load_controllers,
         load_experiments,
+        load_identification,
         load_manipulator,
         override,
         provenance_table,
@@ -96,12 +99,27 @@ _WHERE = {
     "linearize": "pbsm.scenarios.linearize",
     **dict.fromkeys(("Result", "simulate", "simulate_batch"), "pbsm.scenarios.simulate"),
     "Reference": "pbsm.scenarios.trajectories",
+    **dict.fromkeys(("Log", "read_log"), "pbsm.identification.logs"),
+    **dict.fromkeys(("Fit", "identify", "identifiable", "identified_toml"), "pbsm.identification.fit"),
+    "load_identification": "pbsm.params",
 }
 """Where each public name lives: imported on first use (``import pbsm`` itself loads nothing heavy, so
 the ``pbsm`` command answers Ctrl-C and bad arguments before CasADi is loaded)."""
 
 
-_SUBPACKAGES = ("params", "compile", "layout", "parametric", "atomic", "physics", "control", "scenarios", "faces")
+_SUBPACKAGES = (
+    "params",
+    "compile",
+    "layout",
+    "parametric",
+    "atomic",
+    "physics",
+    "control",
+    "scenarios",
+    "synthesis",
+    "identification",
+    "faces",
+)
 """The modules and subpackages of ``pbsm``, imported on first use as attributes (``pbsm.params``)."""
 
 
@@ -159,4 +177,12 @@ __all__ = [
     "get_controller",
     "available_controllers",
     "controller_tick",
+    # identification
+    "Log",
+    "read_log",
+    "Fit",
+    "identify",
+    "identifiable",
+    "identified_toml",
+    "load_identification",
 ]

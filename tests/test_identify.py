@@ -153,3 +153,15 @@ def test_the_settings_file_is_validated(tmp_path):
     bad.write_text("[fit]\nshooting_interval_s = -1\n")
     with pytest.raises(ValueError, match="shooting_interval_s"):
         load_identification(bad)
+
+
+def test_the_correlation_time_is_one_for_independent_readings_and_the_run_length_for_repeated_ones():
+    rng = np.random.default_rng(1)
+    assert fit.correlation_time(rng.standard_normal(20000)) == pytest.approx(1.0, abs=0.15)
+    # an encoder read ten times a count: each error repeated ten times
+    assert fit.correlation_time(np.repeat(rng.standard_normal(2000), 10)) == pytest.approx(10.0, rel=0.25)
+    assert fit.correlation_time(np.zeros(100)) == 1.0
+
+
+def test_the_fit_records_its_residuals_correlation_time(result):
+    assert 1.0 <= result.correlation_time < 20.0

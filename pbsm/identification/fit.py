@@ -63,7 +63,16 @@ from pbsm.identification.logs import Log, LogError
 from pbsm.params import Identification, Manipulator, load_identification
 from pbsm.physics import plant
 
-__all__ = ["FitError", "Fit", "Selection", "identifiable", "identify", "identified_toml", "estimate_seconds"]
+__all__ = [
+    "FitError",
+    "Fit",
+    "Selection",
+    "identifiable",
+    "identify",
+    "identified_toml",
+    "estimate_seconds",
+    "correlation_time",
+]
 
 
 class FitError(RuntimeError):
@@ -100,7 +109,8 @@ class Fit:
     combinations of the fitted estimates the log identifies (eigen-directions of the information
     narrowed to at most ``max_shrinkage`` of the prior), out of ``len(keys)``; ``residual_counts``:
     the RMS of the angle residuals in encoder counts (rounding alone gives 1/sqrt(12) = 0.29);
-    ``iterations``, ``status``: IPOPT's.
+    ``correlation_time``: of the residuals, by which the noise's covariance was widened
+    (:func:`correlation_time`); ``iterations``, ``status``: IPOPT's.
     """
 
     keys: tuple[str, ...]
@@ -115,6 +125,7 @@ class Fit:
     rank: int
     shrinkage: dict[str, float]
     residual_counts: float
+    correlation_time: float
     cost: float
     iterations: int
     status: str
@@ -138,6 +149,7 @@ class Fit:
             "rank": self.rank,
             "shrinkage": self.shrinkage,
             "residual_counts": self.residual_counts,
+            "correlation_time": self.correlation_time,
             "cost": self.cost,
             "iterations": self.iterations,
             "status": self.status,
@@ -507,6 +519,31 @@ def _posterior(model: _Model, w: np.ndarray, free: np.ndarray, prior: float) -> 
     return 0.5 * (cov + cov.T), sens
 
 
+def correlation_time(x: np.ndarray, window: float = 5.0) -> float:
+    """The integrated autocorrelation time ``1 + 2 sum_k rho_k`` of a series (in samples; 1 for independent
+    values), with Sokal's automatic window: the sum stops at the first lag ``k >= window * tau(k)``.
+
+    An encoder's rounding error is not independent from sample to sample: while a joint moves by less
+    than a count per period, readings repeat and so do their errors.  The variance of a mean of ``N``
+    such errors is ``tau / N`` of one, not ``1 / N``, so the intervals of a fit that weighs every reading
+    as independent are ``sqrt(tau)`` too narrow; :func:`identify` widens them by it (the residuals'
+    ``tau``, the largest of the logged channels).
+    """
+    x = np.asarray(x, dtype=float) - float(np.mean(x))
+    n = len(x)
+    if n < 2 or not np.any(x):
+        return 1.0
+    f = np.fft.rfft(x, n=2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[:n]
+    rho = acf / acf[0]
+    tau = 1.0
+    for k in range(1, n):
+        tau += 2.0 * rho[k]
+        if k >= window * tau:
+            break
+    return max(tau, 1.0)
+
+
 _PRIOR_INFO = 12.0  # 1 / variance of a uniform prior on [0, 1]: the prior's information in u
 
 
@@ -720,6 +757,9 @@ def _result(model: _Model, w: np.ndarray, fitted, u0, log: Log, settings: Identi
     u, s = model.split(w)
     r, _ = model.evaluate(w)
     noise, sens = _posterior(model, w, model.fit_idx, 0.0)
+    series = r.reshape(model.data.n * model.data.m, len(model.data.rows))
+    tau = max(correlation_time(series[:, c]) for c in range(series.shape[1]))
+    noise = noise * tau  # serially correlated readings hold fewer independent ones (see correlation_time)
     cov = noise + sens @ sens.T / _PRIOR_INFO  # the consider covariance: the held estimates' priors added
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     std_data = np.sqrt(np.clip(np.diag(noise), 0.0, None))
@@ -766,6 +806,7 @@ def _result(model: _Model, w: np.ndarray, fitted, u0, log: Log, settings: Identi
         rank=rank,
         shrinkage={e.key: float(v) for e, v in zip(fitted, shrink, strict=True)},
         residual_counts=float(np.sqrt(np.mean(rq**2))),
+        correlation_time=float(tau),
         cost=float(0.5 * r @ r),
         iterations=int(stats["iter_count"]),
         status=str(stats["return_status"]),
