@@ -81,6 +81,7 @@ __all__ = [
     "IdentificationFit",
     "IdentificationNoise",
     "IdentificationSelection",
+    "IdentificationDesign",
     "Identification",
     "load_manipulator",
     "load_controllers",
@@ -767,12 +768,32 @@ class IdentificationSelection:
 
 
 @dataclass(frozen=True)
+class IdentificationDesign:
+    """The excitation ``pbsm identify --design`` proposes (:mod:`pbsm.identification.design`): a multisine
+    reference of the joints about a centre pose, run by the joint PID."""
+
+    duration_s: float = _q("s", 1.0, 3600.0)
+    centre_q1_deg: float = _q("deg", -180.0, 180.0)
+    centre_q2_deg: float = _q("deg", -180.0, 180.0)
+    amplitude_deg: float = _q("deg", 0.0, 90.0, lo_open=True)
+    frequency_min_hz: float = _q("Hz", 0.0, 100.0, lo_open=True)
+    frequency_max_hz: float = _q("Hz", 0.0, 100.0, lo_open=True)
+    components: int = _q("1", 1, 100)
+    stop_margin_deg: float = _q("deg", 0.0, 90.0)
+    tip_speed_max_m_s: float = _q("m/s", 0.0, 10.0, lo_open=True)
+    saturation_max_fraction: float = _q("1", 0.0, 1.0)
+    candidates: int = _q("1", 1, 100)
+
+
+@dataclass(frozen=True)
 class Identification:
-    """System identification settings (``models/identification.toml``): the fit, the noise, the selection."""
+    """System identification settings (``models/identification.toml``): the fit, the noise, the selection
+    and the excitation design."""
 
     fit: IdentificationFit
     noise: IdentificationNoise
     selection: IdentificationSelection
+    design: IdentificationDesign
     provenance: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
     sources: tuple = field(default=(), compare=False, repr=False, metadata={"internal": True})
 

@@ -165,3 +165,63 @@ def test_the_correlation_time_is_one_for_independent_readings_and_the_run_length
 
 def test_the_fit_records_its_residuals_correlation_time(result):
     assert 1.0 <= result.correlation_time < 20.0
+
+
+@pytest.fixture(scope="module")
+def short_design(tmp_path_factory):
+    path = tmp_path_factory.mktemp("design") / "ident.toml"
+    path.write_text("[design]\nduration_s = 2.0\ncandidates = 2\n")
+    return load_identification(path)
+
+
+def test_the_design_stays_inside_the_stops_and_the_tip_speed_limit_and_runs(man, short_design, tmp_path):
+    from pbsm.identification import design
+
+    keys = ("arm.link2.mass_kg", "pneumatics.time_constant_s")
+    d = design.design(man, keys, settings=short_design, seed=3)
+    s = short_design.design
+    lo1, hi1 = (math.radians(v) for v in (5.0 + s.stop_margin_deg, 90.0 - s.stop_margin_deg))  # joint 1's narrowest
+    assert lo1 <= d.q_d[:, 0].min() and d.q_d[:, 0].max() <= hi1
+    assert d.peak_tip_speed_m_s <= s.tip_speed_max_m_s
+    assert d.saturation <= s.saturation_max_fraction
+    assert d.criterion == max(c for c in d.candidates if c is not None)
+    path = design.write_path(d, tmp_path / "exc.csv", man.sampling.period_s)
+    ref = pbsm.scenarios.trajectories.read_joint_path(path, man)
+    assert np.allclose(ref.q_d, d.q_d, atol=1e-9)
+    # the same seed, the same design; and the run of the file through the CLI
+    assert np.array_equal(design.design(man, keys, settings=short_design, seed=3).q_d, d.q_d)
+    proc = run_pbsm("run", "reference", "--reference", str(path), "--controller", "pid-joint", "--model-error", "0")
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_designed_excitation_informs_more_than_holding_still(man, short_design, log):
+    from pbsm.identification import design
+
+    keys = ("arm.link2.mass_kg", "muscles_joint2.lever_m")
+    d = design.design(man, keys, settings=short_design)
+    held = dataclasses.replace(
+        log, q=np.repeat(log.q[:1], len(log.q), axis=0), p_ref=np.repeat(log.p_ref[:1], len(log.q), axis=0)
+    )
+    assert d.criterion > fit.information(held, man, keys) + 5.0
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("t [s], q1 [deg]\n0, 1\n", "the header must have"),
+        ("t [s], q1 [deg], q2 [m]\n0, 1, 2\n", "column 3"),
+        ("t [s], q1 [deg], q2 [deg]\n0, 50, -80\n0.001, 50, nan\n0.002, 50, -80\n", "row 2"),
+        ("t [s], q1 [deg], q2 [deg]\n0, 50, -80\n0.002, 50, -80\n0.003, 50, -80\n", "row 2"),
+    ],
+)
+def test_a_bad_joint_path_file_is_refused_in_one_line(tmp_path, text, needle):
+    path = tmp_path / "path.csv"
+    path.write_text(text)
+    proc = run_pbsm("run", "reference", "--reference", str(path), "--controller", "pid-joint")
+    assert_one_line_error(proc, needle)
+
+
+def test_design_and_reference_arguments_are_checked(log, tmp_path):
+    assert_one_line_error(run_pbsm("run", "reference", "--controller", "pid-joint"), "--reference FILE")
+    assert_one_line_error(run_pbsm("identify", "--design", "--out", str(tmp_path / "x.csv")), "--params")
+    assert_one_line_error(run_pbsm("identify"), "needs a LOG")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -231,9 +232,16 @@ def _run(args) -> int:
             "--fault KIND goes with the fault experiment, and the fault experiment needs it "
             f"(KIND: {', '.join(_FAULTS)})"
         )
+    if (args.experiment == "reference") != (args.reference is not None):
+        raise UsageError("--reference FILE goes with the reference experiment, and the reference experiment needs it")
     man, ctl, exp = _load_params(args)
+    experiment = args.experiment
+    if args.reference is not None:
+        from pbsm.scenarios import trajectories
+
+        experiment = trajectories.read_joint_path(args.reference, man)
     res = experiments.run(
-        args.experiment,
+        experiment,
         args.controller,
         period_s=args.period,
         seed=args.seed,
@@ -778,6 +786,10 @@ def _identify(args) -> int:
         raise UsageError("--out and --json must be different files")
     for path in outputs:
         _refuse_overwrite(path, args.force)
+    if args.design:
+        return _identify_design(args)
+    if args.log is None:
+        raise UsageError("identify needs a LOG (or --design to propose an excitation)")
     man = params.load_manipulator(args.model)
     settings = params.load_identification(args.identification)
     log = logs.read_log(args.log, period_s=man.sampling.period_s)
@@ -852,6 +864,32 @@ def _identify(args) -> int:
     return 0
 
 
+def _identify_design(args) -> int:
+    from pbsm import params
+    from pbsm.identification import design
+
+    if args.log is not None:
+        raise UsageError("--design proposes an excitation; it takes no LOG")
+    if not args.params or args.out is None:
+        raise UsageError("--design needs the estimates to excite (--params KEY ...) and the file to write (--out)")
+    if args.start:
+        raise UsageError("--start goes with a fit, not with --design")
+    man = params.load_manipulator(args.model)
+    settings = params.load_identification(args.identification)
+    d = design.design(man, args.params, settings=settings, seed=args.seed)
+    design.write_path(d, args.out, man.sampling.period_s, args.force)
+    shown = ", ".join("refused" if c is None else f"{c:.4g}" for c in d.candidates)
+    print(
+        f"{args.out}: {len(d.q_d)} samples, multisine at {d.scale:.3g} of [design] amplitude_deg; information "
+        f"(log-det) {d.criterion:.4g} (candidates: {shown}); on the model: valves clipped {100 * d.saturation:.2g} %, "
+        f"peak tip speed {d.peak_tip_speed_m_s:.3g} m/s"
+    )
+    if args.json is not None:
+        doc = {k: v for k, v in dataclasses.asdict(d).items() if k != "q_d"}
+        _write_json(args.json, doc, args.force)
+    return 0
+
+
 def _tune_command(args, controller: str, plants: int, budget: int, seed: int) -> list[str]:
     """The ``pbsm tune`` arguments of this tuning (the parameter files and ``--set`` are added by
     :func:`_provenance`); the defaults taken from the tuning settings are written out."""
@@ -895,7 +933,7 @@ def _parser() -> _Parser:
     )
     p.set_defaults(func=_codegen)
     p = sub.add_parser("run", help="run one experiment with one controller and print its metrics")
-    p.add_argument("experiment", choices=_EXPERIMENTS)
+    p.add_argument("experiment", choices=(*_EXPERIMENTS, "reference"))
     p.add_argument("--controller", required=True, type=_controller, help=_CONTROLLER_HELP)
     p.add_argument("--period", type=_positive_float("period"), default=None, help="circle period, s (circle only)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the push positions (default 0)")
@@ -906,6 +944,13 @@ def _parser() -> _Parser:
         help="scale of the controller's model error: 0 perfect, 1 the documented default",
     )
     p.add_argument("--fault", choices=_FAULTS, default=None, help="the kind of fault (fault experiment only)")
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the joint path to follow (reference experiment only): t [s], q1 [deg], q2 [deg] (identify --design)",
+    )
     _json_file(p, "metrics")
     p.add_argument(
         "--save",
@@ -1013,7 +1058,19 @@ def _parser() -> _Parser:
     p = sub.add_parser(
         "identify", help="fit the plant's estimates to a logged experiment (maximum a posteriori, IPOPT)"
     )
-    p.add_argument("log", type=Path, help="the log: CSV with units in its header, or a netCDF file of pbsm run --save")
+    p.add_argument(
+        "log",
+        type=Path,
+        nargs="?",
+        default=None,
+        help="the log: CSV with units in its header, or a netCDF file of pbsm run --save (not with --design)",
+    )
+    p.add_argument(
+        "--design",
+        action="store_true",
+        help="propose an excitation for the --params instead: a joint path (--out) that pbsm run reference runs",
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the design's candidate phases (default 0)")
     p.add_argument(
         "--params",
         nargs="+",

@@ -72,6 +72,8 @@ __all__ = [
     "identified_toml",
     "estimate_seconds",
     "correlation_time",
+    "check_keys",
+    "information",
 ]
 
 
@@ -570,6 +572,27 @@ def identifiable(log: Log, man: Manipulator, settings: Identification | None = N
     values = {e.key: float(v) for e, v in zip(ests, shrink, strict=True)}
     chosen = tuple(e.key for e in ests if values[e.key] <= settings.selection.max_shrinkage)
     return Selection(values, chosen, settings.selection.max_shrinkage)
+
+
+def check_keys(man: Manipulator, keys: Sequence[str]) -> None:
+    """Refuse, in one line, keys that are not fittable estimates of ``man`` (or repeat, or are none)."""
+    _resolve_keys(man, list(keys))
+
+
+def information(log: Log, man: Manipulator, keys: Sequence[str], settings: Identification | None = None) -> float:
+    """How much ``log`` informs the estimates ``keys`` at ``man``'s values, the others held: the
+    log-determinant of their posterior information in the coordinates where their priors are uniform
+    (the priors' included, so a direction the log leaves alone counts as the prior's), the states taken
+    as :func:`identifiable` takes them.  Larger is better (D-optimal design)."""
+    settings, data = _prepare(log, man, settings)
+    fitted = _resolve_keys(man, list(keys))
+    ests = problem.fittable(man)
+    model = _Model(man, data, fitted, np.array([e.value for e in ests]), None)
+    s0 = _initial_states(data, log, man, {})
+    w = np.r_[[float(e.to_unit(e.value)) for e in fitted], s0.T.ravel()]
+    cov, _ = _posterior(model, w, model.fit_idx, _PRIOR_INFO)
+    sign, logdet = np.linalg.slogdet(cov)
+    return float(-logdet) if sign > 0 else -math.inf
 
 
 def estimate_seconds(log: Log, man: Manipulator, keys: Sequence[str], settings: Identification | None = None) -> float:

@@ -44,6 +44,7 @@ __all__ = [
     "sample_slices",
     "evaluate_samples",
     "cartesian_reference",
+    "read_joint_path",
 ]
 
 REFERENCE_SLICE_SAMPLES = 1 << 17
@@ -512,3 +513,65 @@ def hand_force(a: Arm, q, dq, hand):
     r = arm.forward_kinematics(a)(q)
     dr = ca.mtimes(arm.jacobian(a)(q), dq)
     return hand[2] * (hand[0:2] - r) - hand[3] * dr
+
+
+_PATH_UNITS = {
+    "t": {"s": 1.0, "ms": 1e-3},
+    "q1": {"rad": 1.0, "deg": math.pi / 180},
+    "q2": {"rad": 1.0, "deg": math.pi / 180},
+}
+
+
+def read_joint_path(path, man: Manipulator | None = None, tolerance: float = 0.01) -> Reference:
+    """The reference of a joint-path file (``pbsm run reference --reference FILE``, what ``pbsm identify
+    --design`` writes): CSV text, ``#`` lines comments, a header ``t [s], q1 [deg], q2 [deg]`` (``ms``;
+    ``rad``), then one sample a line at the model's period ``T`` (within ``tolerance`` of it), from
+    ``t = 0``.  The velocities and the tip path are computed (:meth:`Reference.from_joint_path`).
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and, where it applies, the column and the row.
+    """
+    from pathlib import Path
+
+    man = man if man is not None else load_manipulator()
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"{file}: cannot be read as a joint path ({err})") from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ValueError(f"{file}: no header; a joint path starts with 't [s], q1 [deg], q2 [deg]'")
+    factors = []
+    for i, cell in enumerate(lines[0].split(",")):
+        name, _, unit = cell.strip().partition("[")
+        name, unit = name.strip(), unit.rstrip("] ").strip()
+        want = ("t", "q1", "q2")[i] if i < 3 else None
+        if want is None or name != want or unit not in _PATH_UNITS[want]:
+            allowed = "t [s|ms], q1 [deg|rad], q2 [deg|rad]"
+            raise ValueError(f"{file}, column {i + 1} ({cell.strip()!r}): the header must be {allowed}")
+        factors.append(_PATH_UNITS[want][unit])
+    if len(factors) != 3:
+        raise ValueError(f"{file}: the header must have the columns t, q1, q2")
+    rows = []
+    for k, ln in enumerate(lines[1:], 1):
+        cells = ln.split(",")
+        try:
+            vals = [float(c) for c in cells]
+        except ValueError:
+            vals = []
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"{file}, row {k}: {ln.strip()!r} is not three finite numbers")
+        rows.append(vals)
+    data = np.asarray(rows) * np.asarray(factors)
+    period = man.sampling.period_s
+    if len(data) < 3:
+        raise ValueError(f"{file}: {len(data)} samples; a joint path needs at least 3")
+    dt = np.diff(data[:, 0])
+    bad = np.flatnonzero(np.abs(dt - period) > tolerance * period)
+    if abs(data[0, 0]) > tolerance * period or bad.size:
+        k = 1 if abs(data[0, 0]) > tolerance * period else int(bad[0]) + 2
+        raise ValueError(f"{file}, column 't', row {k}: samples must start at 0 s and follow every T = {period:g} s")
+    return Reference.from_joint_path(data[:, 1:], man=man)
