@@ -426,12 +426,25 @@ class _Problem:
         jac_outs = [dense(1, self.nw), ca.Sparsity(1, 0), self.jac_sp, ca.Sparsity(self.ng, 0)]
         self.jac_fg = _Callback("jac_ident_fg", jac_ins, jac_outs, self._jac_fg)
         self.fg = _Callback("ident_fg", [x_sp, p_sp], [f_sp, g_sp], self._fg, self.jac_fg)
+        # what IPOPT calls once an iteration (without them CasADi would build them from jac_fg, a call of it
+        # per colour of the Jacobian's sparsity)
+        self.grad_f = _Callback("ident_grad_f", [x_sp, p_sp], [f_sp, dense(self.nw, 1)], self._grad_f)
+        self.jac_g = _Callback("ident_jac_g", [x_sp, p_sp], [g_sp, self.jac_sp], self._jac_g)
         hess_in = [x_sp, p_sp, dense(1, 1), dense(self.ng, 1)]
         self.hess = _Callback("ident_hess_lag", hess_in, [self.hess_sp], self._hess)
 
     def _fg(self, w, _p):
         r, g = self.model.evaluate(w)
         return [0.5 * float(r @ r), g]
+
+    def _grad_f(self, w, p):
+        grad = self._jac_fg(w, p, None, None)[0]
+        r, _ = self.model.evaluate(w)
+        return [0.5 * float(r @ r), grad.ravel()]
+
+    def _jac_g(self, w, p):
+        _, g = self.model.evaluate(w)
+        return [g, self._jac_fg(w, p, None, None)[2]]
 
     def _jac_fg(self, w, _p, _f, _g):
         r, _ = self.model.evaluate(w)
@@ -689,6 +702,8 @@ def identify(
     x = ca.MX.sym("w", nlp.nw)
     f, g = nlp.fg(x, ca.MX(0, 1))
     opts = {
+        "grad_f": nlp.grad_f,
+        "jac_g": nlp.jac_g,
         "hess_lag": nlp.hess,
         "print_time": False,
         "calc_lam_p": False,
