@@ -66,3 +66,27 @@ def test_no_page_includes_text_of_the_readme():
     """The reference text lives in the pages; the README is not read by the build, section by heading."""
     for page in [*DOCS.glob("*.md"), *DOCS.glob("topics/*.md")]:
         assert "README" not in "".join(re.findall(r"^```\{include\}.*$", page.read_text(), flags=re.M)), page
+
+
+def _notebook_markdown():
+    """(notebook, cell id, source) of every Markdown cell of the stored notebooks."""
+    return [
+        (path.name, cell["id"], "".join(cell["source"]))
+        for path in sorted((ROOT / "notebooks").glob("*.ipynb"))
+        for cell in json.loads(path.read_text())["cells"]
+        if cell["cell_type"] == "markdown"
+    ]
+
+
+def test_the_notebooks_link_to_pages_that_exist_and_not_to_the_readme():
+    """A notebook names a page of the site by a relative link (it works in the site and on GitHub), and the
+    README, an entry point, holds no reference text a notebook could point at."""
+    links = []
+    for notebook, cell_id, text in _notebook_markdown():
+        assert "README" not in text, (notebook, cell_id)
+        for link in re.findall(r"\]\(([^)\s]+)\)", text):
+            if not re.match(r"[a-z]+://|#", link):
+                links.append(link)
+                path = (ROOT / "notebooks" / link.split("#")[0]).resolve()
+                assert path.is_file() and path.is_relative_to(ROOT), (notebook, cell_id, link)
+    assert links
