@@ -61,6 +61,8 @@ myst_heading_anchors = 3
 # the API reference: one page per public name (docs/api.rst), from the numpydoc docstrings
 autosummary_generate = True
 autodoc_typehints = "none"
+# a function named in prose ({py:func}`pbsm.run`) reads as written, without "()" added
+add_function_parentheses = False
 numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
 # GL08: the object has no docstring (a public name without one fails the build)

@@ -89,4 +89,44 @@ def test_the_notebooks_link_to_pages_that_exist_and_not_to_the_readme():
                 links.append(link)
                 path = (ROOT / "notebooks" / link.split("#")[0]).resolve()
                 assert path.is_file() and path.is_relative_to(ROOT), (notebook, cell_id, link)
+                anchor = link.partition("#")[2]
+                if anchor.startswith("fig-"):  # a figure of that notebook, by the name its cell gives it
+                    assert anchor in _figure_names(path), (notebook, cell_id, link)
     assert links
+
+
+def _figure_cells(path):
+    """The code cells of a notebook that store exactly one figure (a PNG output)."""
+    cells = json.loads(path.read_text())["cells"]
+    return [c for c in cells if sum("image/png" in o.get("data", {}) for o in c.get("outputs", [])) == 1]
+
+
+def _figure_names(path):
+    return {c["metadata"].get("mystnb", {}).get("figure", {}).get("name") for c in _figure_cells(path)}
+
+
+def test_every_figure_of_a_notebook_has_a_caption_and_a_name_for_the_site():
+    """myst-nb shows a cell's ``mystnb.figure`` caption under its figure and makes its name an anchor that
+    the notebooks and the gallery link to; the names are unique over the site."""
+    names = []
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        for cell in _figure_cells(path):
+            figure = cell["metadata"].get("mystnb", {}).get("figure", {})
+            assert len(figure.get("caption", "")) > 40 and figure["caption"].endswith("."), (path.name, cell["id"])
+            assert re.fullmatch(rf"fig-{path.name[:2]}-[a-z0-9-]+", figure.get("name", "")), (path.name, cell["id"])
+            names.append(figure["name"])
+    assert names and len(names) == len(set(names))
+
+
+def test_the_cells_hidden_in_the_site_are_checks():
+    """``hide-input`` folds a cell's code on its page (nbval still runs and compares it): only for a cell
+    that checks, asserting, and draws nothing."""
+    hidden = 0
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        for cell in json.loads(path.read_text())["cells"]:
+            if "hide-input" in cell["metadata"].get("tags", []):
+                hidden += 1
+                assert "assert " in "".join(cell["source"]), (path.name, cell["id"])
+                drawn = any("image/png" in o.get("data", {}) for o in cell.get("outputs", []))
+                assert not drawn, (path.name, cell["id"])
+    assert hidden

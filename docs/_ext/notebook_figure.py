@@ -2,8 +2,9 @@
 
 ``notebook-figure NOTEBOOK CELL_ID`` (``NOTEBOOK`` a name in ``notebooks/`` without ``.ipynb``) shows the one
 PNG that the cell's stored outputs hold, with the directive's content as its caption and a link to the
-notebook that draws it.  Nothing is executed; a cell id that is gone, or a cell without exactly one
-figure, is a warning (an error under ``-W``), so a gallery cannot silently show a stale figure.
+notebook that draws it (to the figure itself where the cell names it, ``mystnb.figure.name``).  Nothing
+is executed; a cell id that is gone, or a cell without exactly one figure, is a warning (an error under
+``-W``), so a gallery cannot silently show a stale figure.
 """
 
 import base64
@@ -54,7 +55,10 @@ class NotebookFigure(SphinxDirective):
         figure = nodes.figure(classes=["notebook-figure"])
         figure += nodes.image(uri=f"/{FIGURES}/{target.name}", alt=f"{name}, cell {index}")
         caption = nodes.caption()
-        text = StringList([*self.content, "", f"Drawn in {{doc}}`/notebooks/{name}`, cell {index} (`{cell_id}`)."])
+        # the figure's own caption and anchor on the notebook's page (myst-nb: the cell's mystnb.figure.name)
+        label = cell.get("metadata", {}).get("mystnb", {}).get("figure", {}).get("name")
+        where = f"{{ref}}`cell {index} <{label}>`" if label else f"cell {index}"
+        text = StringList([*self.content, "", f"Drawn in {{doc}}`/notebooks/{name}`, {where} (`{cell_id}`)."])
         body = nodes.Element()
         self.state.nested_parse(text, self.content_offset, body)
         for paragraph in body.children:
