@@ -53,8 +53,11 @@ lab: $(STAMP)
 
 # the notebooks in the real JupyterLab UI, in headless Chromium driven by Playwright (tools/browser_check.py):
 # every notebook listed, 05 rendered from its stored outputs with its figures and no error output, the
-# files unchanged; screenshot in results/browser-05.png. Playwright's Python package goes into the venv
-# (not a dependency of pbsm); the browser is Debian's chromium (Playwright's own download is not used).
+# files unchanged; screenshot in results/browser-05.png. Then the documentation site that `make docs` built
+# (run it first; CI does): its index and 05's page served from a loopback port, every request answered (no
+# 404), every image loaded, every link into the site answering; screenshots results/site-*.png.
+# Playwright's Python package goes into the venv (not a dependency of pbsm); the browser is Debian's
+# chromium (Playwright's own download is not used).
 # BROWSER_CHECK_ARGS passes options (tools/browser_check.py --help), e.g. --notebooks DIR or --open NB.
 PLAYWRIGHT_VERSION := 1.66.0
 CHROMIUM := /usr/bin/chromium
@@ -64,7 +67,7 @@ browser-check: $(STAMP)
 	@test -x $(CHROMIUM) || $(MAKE) --no-print-directory chromium
 	@$(BIN)/python -c "import importlib.metadata as m, sys; sys.exit(m.version('playwright') != '$(PLAYWRIGHT_VERSION)')" \
 		2>/dev/null || $(BIN)/python -m pip install --quiet playwright==$(PLAYWRIGHT_VERSION)
-	$(BIN)/python tools/browser_check.py --chromium $(CHROMIUM) $(BROWSER_CHECK_ARGS)
+	$(BIN)/python tools/browser_check.py --chromium $(CHROMIUM) --site $(DOCS_OUT)/html $(BROWSER_CHECK_ARGS)
 
 # Debian's chromium, as root or with sudo (the package lists refreshed only if the install fails)
 chromium:

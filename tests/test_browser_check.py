@@ -116,10 +116,13 @@ def test_the_check_is_not_in_the_wheel():
     assert "tools" not in (ROOT / "pyproject.toml").read_text().split("packages = [", 1)[1].split("]", 1)[0]
 
 
-def test_ci_runs_the_browser_check_after_the_tests_and_stops_on_failure():
+def test_ci_runs_the_browser_check_after_the_tests_and_the_site_and_stops_on_failure():
     run = (ROOT / ".ci" / "run").read_text().splitlines()
     assert "set -euo pipefail" in run
-    assert run.index("make browser-check") > run.index("make test")
+    assert run.index("make browser-check") > run.index("make docs") > run.index("make test")
+    # the check reads the site `make docs` built, where it builds it
+    makefile = (ROOT / "Makefile").read_text()
+    assert "--site $(DOCS_OUT)/html" in makefile.split("\nbrowser-check:", 1)[1].split("\n\n", 1)[0]
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "notebooks").glob("*.ipynb")), ids=lambda p: p.name)
@@ -132,3 +135,59 @@ def test_the_notebook_names_its_kernel_as_jupyterlab_does(path):
     stored = nbformat.read(path, as_version=nbformat.NO_CONVERT).metadata.kernelspec
     installed = KernelSpecManager().get_kernel_spec(stored.name)
     assert (stored.display_name, stored.language) == (installed.display_name, installed.language)
+
+
+def test_the_site_check_names_a_site_that_was_not_built(tmp_path):
+    """Before starting anything: the one line says which page is missing and that `make docs` builds it."""
+    import argparse
+
+    why = browser_check.missing_site(tmp_path, "05_comparison.ipynb")
+    assert why == f"no index.html in {tmp_path}: `make docs` builds the site"
+    (tmp_path / "index.html").write_text("<html></html>")
+    assert "no notebooks/05_comparison.html" in browser_check.missing_site(tmp_path, "05_comparison.ipynb")
+    (tmp_path / "notebooks").mkdir()
+    (tmp_path / "notebooks" / "05_comparison.html").write_text("<html></html>")
+    assert browser_check.missing_site(tmp_path, "05_comparison.ipynb") == ""
+    # check() refuses a missing site before it starts a server or a browser (no playwright needed)
+    args = argparse.Namespace(
+        notebooks=str(ROOT / "notebooks"), open="05_comparison.ipynb", site=str(tmp_path / "none")
+    )
+    with pytest.raises(browser_check.CheckFailed, match=r"^no index.html in .*none: `make docs` builds the site$"):
+        browser_check.check(args)
+
+
+def test_site_links_are_the_sites_own_pages_once_each_without_fragments():
+    site = "http://127.0.0.1:8000"
+    page = f"{site}/notebooks/05_comparison.html"
+    hrefs = [
+        "#top",
+        "../docs/cli.html#experiments",
+        "03_method1.html",
+        "03_method1.html#fig-03-fig09",
+        "https://doi.org/10.1000/x",
+        "mailto:a@b",
+        "../index.html",
+        "/docs/api.html",
+    ]
+    assert browser_check.site_links(page, hrefs, site) == [
+        page,
+        f"{site}/docs/cli.html",
+        f"{site}/notebooks/03_method1.html",
+        f"{site}/index.html",
+        f"{site}/docs/api.html",
+    ]
+
+
+def test_the_site_is_served_on_a_loopback_port_with_404_for_what_it_lacks(tmp_path):
+    import urllib.error
+    import urllib.request
+
+    (tmp_path / "index.html").write_text("<p>site</p>")
+    with browser_check.Site(tmp_path) as site:
+        assert site.url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(f"{site.url}/index.html", timeout=5) as r:
+            assert r.status == 200 and r.read() == b"<p>site</p>"
+        with pytest.raises(urllib.error.HTTPError) as missing:
+            urllib.request.urlopen(f"{site.url}/_images/gone.png", timeout=5)
+        assert missing.value.code == 404
+    assert not site.thread.is_alive()

@@ -9,6 +9,15 @@ error or stderr output, and must not be marked modified (an autosave would rewri
 full-page screenshot goes to results/. The notebook files must be byte-identical afterwards and the
 notebooks folder must hold no new files.
 
+With ``--site DIR`` (the documentation site `make docs` builds, docs/_build/html) the same browser then
+opens the site as a reader would, served over HTTP from a loopback port (a static server of this run):
+its index page and one notebook's page (05's by default) must load with every request to the site
+answered (no 404 or other error status, no failed request), every image on the page loaded, at least as
+many figures on the notebook's page as the notebook stores image outputs, no JavaScript error, and every
+link of both pages into the site must answer with status 200; a full-page screenshot of each goes to
+results/.  Requests beyond the site (the MathJax script, fonts) are blocked and counted, as the network
+may be closed.
+
 Jupyter's configuration, data, runtime, settings, workspace and checkpoint folders are private to the
 run (a temporary folder), so neither the user's settings nor the run's state leak in or out. The
 opened notebook is trusted in that private signature store only, as a reviewer who trusts it would,
@@ -21,7 +30,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import hashlib
+import http.server
 import json
 import os
 import re
@@ -30,8 +41,10 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -366,13 +379,163 @@ class Browser:
             raise CheckFailed(f"opening {self.name} in JupyterLab marks it modified (an autosave rewrites it): {where}")
 
 
-def check(args: argparse.Namespace) -> str:
-    from playwright.sync_api import sync_playwright
+class _QuietHandler(http.server.SimpleHTTPRequestHandler):
+    """Serves a folder; logs nothing (a failed request is what the browser's side reports)."""
 
+    def log_message(self, format, *args):  # the base class's signature
+        pass
+
+
+class Site:
+    """The built documentation site served over HTTP on a free loopback port (chosen by the OS), for this
+    run only: started in __enter__, stopped in __exit__."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        handler = functools.partial(_QuietHandler, directory=str(root))
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
+        self.thread = threading.Thread(target=self.server.serve_forever, name="site", daemon=True)
+
+    def __enter__(self) -> Site:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+        self.thread.join(timeout=5)
+
+
+def site_page(notebook: str) -> str:
+    """The site's page of a notebook (docs/conf.py reads the notebooks where they are, in notebooks/)."""
+    return f"notebooks/{Path(notebook).stem}.html"
+
+
+def missing_site(folder: Path, notebook: str) -> str:
+    """Why the built site in ``folder`` cannot be checked (empty if it can)."""
+    for page in ("index.html", site_page(notebook)):
+        if not (folder / page).is_file():
+            return f"no {page} in {folder}: `make docs` builds the site"
+    return ""
+
+
+def site_links(page_url: str, hrefs: list[str], site_url: str) -> list[str]:
+    """The distinct pages of the site a page links to: each href resolved against the page's URL, its
+    fragment dropped, kept if the site's server serves it (an outside link, a mailto: is not checked)."""
+    found: list[str] = []
+    for href in hrefs:
+        url, _ = urllib.parse.urldefrag(urllib.parse.urljoin(page_url, href))
+        if url.startswith(f"{site_url}/") and url not in found:
+            found.append(url)
+    return found
+
+
+# every image of the page, with whether it has loaded; the notebook's output images (myst-nb: .cell_output)
+PAGE_IMAGES = "() => Array.from(document.images).map(i => [i.currentSrc || i.src, i.complete && i.naturalWidth > 0])"
+OUTPUT_FIGURES = """() => Array.from(document.querySelectorAll('.cell_output img'))
+    .filter(i => i.complete && i.naturalWidth > 0).length"""
+PAGE_LINKS = "() => Array.from(document.querySelectorAll('a[href]')).map(a => a.getAttribute('href'))"
+
+
+def check_site(args: argparse.Namespace, browser, stored_images: int) -> str:
+    """The built site in the browser: its index and the page of the notebook under test (see the module's
+    docstring); returns the summary's part for the site."""
+    from playwright.sync_api import Error as PlaywrightError
+
+    root = Path(args.site).resolve()
+    shots = Path(args.screenshot).resolve().parent
+    pages = {"index.html": shots / "site-index.png", site_page(args.open): shots / f"site-{Path(args.open).stem}.png"}
+    with Site(root) as site:
+        context = browser.new_context(viewport={"width": 1400, "height": 900})
+        try:
+            page = context.new_page()
+            page.set_default_timeout(args.timeout * 1000)
+            bad: list[str] = []
+            blocked: list[str] = []
+            errors: list[str] = []
+            ours = site.url + "/"
+
+            def route(r):  # the site's own files only: nothing it needs may come from outside
+                if r.request.url.startswith(ours):
+                    r.continue_()
+                else:
+                    blocked.append(r.request.url)
+                    r.abort()
+
+            page.route("**/*", route)
+            page.on(
+                "response",
+                lambda r: bad.append(f"{r.status} {r.url}") if r.url.startswith(ours) and r.status >= 400 else None,
+            )
+            page.on("requestfailed", lambda r: bad.append(f"{r.failure} {r.url}") if r.url.startswith(ours) else None)
+            page.on("pageerror", lambda e: errors.append((str(e).strip().splitlines() or [repr(e)])[0]))
+            links: list[str] = []
+            images = figures = 0
+            for rel, shot in pages.items():
+                response = page.goto(f"{site.url}/{rel}", wait_until="load")
+                if response is None or response.status != 200:
+                    raise CheckFailed(f"the site's {rel} answered {response.status if response else 'nothing'}")
+                try:
+                    page.wait_for_function(
+                        f"() => ({PAGE_IMAGES})().every(([src, ok]) => ok || !src.startsWith('{ours}'))"
+                    )
+                except PlaywrightError:
+                    pass  # named below
+                unloaded = [src for src, ok in page.evaluate(PAGE_IMAGES) if src.startswith(ours) and not ok]
+                if unloaded:
+                    raise CheckFailed(
+                        f"the site's {rel} shows {len(unloaded)} image(s) not loaded, the first {unloaded[0]}"
+                    )
+                images += sum(ok for _, ok in page.evaluate(PAGE_IMAGES))
+                if rel != "index.html":
+                    figures = page.evaluate(OUTPUT_FIGURES)
+                    if figures < stored_images:
+                        stored = f"the {stored_images} its notebook stores"
+                        raise CheckFailed(f"the site's {rel} shows {figures} loaded figure(s) of {stored}")
+                if bad:
+                    raise CheckFailed(
+                        f"the site's {rel} requested what the site does not answer: {bad[0]} ({len(bad)} in all)"
+                    )
+                if errors:
+                    raise CheckFailed(f"JavaScript error on the site's {rel}: {errors[0]}")
+                links += [u for u in site_links(page.url, page.evaluate(PAGE_LINKS), site.url) if u not in links]
+                tmp_shot = shot.with_name(f".{shot.name}.tmp.png")
+                page.screenshot(path=str(tmp_shot), full_page=True)
+                os.replace(tmp_shot, shot)
+            (shots / "site-failed.png").unlink(missing_ok=True)
+            broken = []
+            for url in links:  # every page of the site the two pages link to
+                status = context.request.get(url).status
+                if status != 200:
+                    broken.append(f"{status} {url.removeprefix(ours)}")
+            if broken:
+                raise CheckFailed(
+                    f"{len(broken)} link(s) of the site's pages do not answer 200, the first: {broken[0]}"
+                )
+        except Exception:
+            with contextlib.suppress(Exception):
+                page.screenshot(path=str(shots / "site-failed.png"), full_page=True)
+            raise
+        finally:
+            context.close()
+    return (
+        f"the site's index and {site_page(args.open)} load with every request answered, {images} image(s) loaded "
+        f"({figures} figure(s) of the {stored_images} stored), {len(links)} linked page(s) of the site answer 200, "
+        f"{len(blocked)} outside request(s) blocked; screenshots "
+        + ", ".join(os.path.relpath(p) for p in pages.values())
+    )
+
+
+def check(args: argparse.Namespace) -> str:
     root = Path(args.notebooks).resolve()
     target = root / args.open
     if not target.is_file():
         raise CheckFailed(f"notebook {target} not found")
+    if args.site and (why := missing_site(Path(args.site), args.open)):
+        raise CheckFailed(why)  # before anything starts
+    from playwright.sync_api import sync_playwright
+
     on_disk = notebooks(root)
     stored = json.loads(target.read_text())
     images, animations = expected_figures(stored)
@@ -440,7 +603,10 @@ def check(args: argparse.Namespace) -> str:
             failed = shot.with_name(f"{shot.stem}-failed.png")
             with contextlib.suppress(Exception):
                 page.screenshot(path=str(failed), full_page=True)
+            browser.close()
             raise
+        try:  # the built documentation site, in the same browser
+            site = f"; {check_site(args, browser, images)}" if args.site else ""
         finally:
             browser.close()
 
@@ -454,7 +620,7 @@ def check(args: argparse.Namespace) -> str:
         f"browser-check: OK: the file browser lists all {len(on_disk)} notebooks; {args.open} "
         f"({len(stored['cells'])} cells) shows {shown_untrusted} figure(s) as stored and {shown} once trusted "
         f"({images} image output(s) + {animations} animation(s) stored), no error or stderr output, not modified; "
-        f"{len(blocked)} outside request(s) blocked; screenshot {os.path.relpath(shot)}"
+        f"{len(blocked)} outside request(s) blocked; screenshot {os.path.relpath(shot)}{site}"
     )
 
 
@@ -463,6 +629,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--notebooks", default="notebooks", help="the folder JupyterLab serves")
     p.add_argument("--open", default="05_comparison.ipynb", help="the notebook to open and check")
     p.add_argument("--screenshot", default="results/browser-05.png")
+    p.add_argument(
+        "--site",
+        default="",
+        help="the built documentation site (docs/_build/html) to check too: its index and --open's page",
+    )
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.add_argument("--jupyter", default=str(Path(sys.executable).with_name("jupyter")))
     p.add_argument("--timeout", type=float, default=60.0, help="seconds for the server and for each wait")
