@@ -173,7 +173,25 @@ def _missing_reference(app, env, node, contnode):
     return contnode
 
 
+WEB_SCHEMES = ("http", "https", "mailto")
+"""The schemes of the links a reader can follow from a page; docutils links any ``scheme://...`` it sees."""
+
+
+def _unlink_other_schemes(app, doctree) -> None:
+    """A URI of another scheme in the text is an address to type, not a link: the command line's
+    ``--scheduler ADDRESS (tcp://HOST:PORT)``, which docutils turns into a link a browser cannot open, is
+    shown as code."""
+    from docutils import nodes
+
+    for ref in list(doctree.findall(nodes.reference)):
+        uri = ref.get("refuri", "")
+        scheme, sep, _ = uri.partition(":")
+        if sep and "://" in uri and scheme.lower() not in WEB_SCHEMES:
+            ref.replace_self(nodes.literal(ref.astext(), ref.astext()))
+
+
 def setup(app):
+    app.connect("doctree-read", _unlink_other_schemes)
     app.connect("builder-inited", _check_api_complete)
     app.connect("autodoc-process-docstring", _public_data_docstring)
     app.connect("missing-reference", _missing_reference)

@@ -130,3 +130,23 @@ def test_the_cells_hidden_in_the_site_are_checks():
                 drawn = any("image/png" in o.get("data", {}) for o in cell.get("outputs", []))
                 assert not drawn, (path.name, cell["id"])
     assert hidden
+
+
+def test_an_address_of_another_scheme_is_shown_as_code_not_as_a_link():
+    """docutils links any scheme://...; the site's build (docs/conf.py) keeps links a browser can follow and
+    shows the rest, the command line's tcp://HOST:PORT, as code."""
+    import importlib.util
+
+    from docutils import nodes
+
+    spec = importlib.util.spec_from_file_location("docs_conf", DOCS / "conf.py")
+    conf = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(conf)
+    para = nodes.paragraph()
+    for uri in ("tcp://HOST:PORT", "https://doi.org/10.1109/x", "mailto:a@b.c"):
+        para += nodes.reference(uri, uri, refuri=uri)
+    doctree = nodes.document(None, None)
+    doctree += para
+    conf._unlink_other_schemes(None, doctree)
+    assert [n.astext() for n in para.findall(nodes.literal)] == ["tcp://HOST:PORT"]
+    assert [n["refuri"] for n in para.findall(nodes.reference)] == ["https://doi.org/10.1109/x", "mailto:a@b.c"]
