@@ -191,3 +191,22 @@ def test_the_site_is_served_on_a_loopback_port_with_404_for_what_it_lacks(tmp_pa
             urllib.request.urlopen(f"{site.url}/_images/gone.png", timeout=5)
         assert missing.value.code == 404
     assert not site.thread.is_alive()
+
+
+def test_a_virtual_memory_limit_is_read_and_named_in_one_line():
+    """Under `ulimit -v` Chromium dies at launch and Playwright says only TargetClosedError; the check reads
+    the limit and says what it is and what to do (measured: 7.6 and 32 GiB fail, 1 TiB passes)."""
+    import sys
+
+    code = (
+        "import importlib.util, sys; "
+        f"spec = importlib.util.spec_from_file_location('bc', {str(ROOT / 'tools' / 'browser_check.py')!r}); "
+        "bc = importlib.util.module_from_spec(spec); spec.loader.exec_module(bc); print(bc.address_space_limit())"
+    )
+    limited = subprocess.run(
+        ["bash", "-c", f'ulimit -v 8000000 && exec "{sys.executable}" -c "{code}"'], capture_output=True, text=True
+    )
+    assert limited.stdout.strip() == str(8000000 * 1024), limited.stderr
+    message = browser_check.memory_limit_message(8000000 * 1024)
+    assert message.startswith("Chromium closed under a virtual memory limit of 7812 MiB (ulimit -v)")
+    assert "\n" not in message and "ulimit -v unlimited" in message

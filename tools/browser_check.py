@@ -6,8 +6,9 @@ notebook under test (05 by default) is opened by a double click and rendered fro
 (nothing is executed; JupyterLab starts an idle kernel, as it does for a user), and must show at least
 as many loaded figure images as it stores image outputs (an embedded animation counted as one), no
 error or stderr output, and must not be marked modified (an autosave would rewrite the file); a
-full-page screenshot goes to results/. The notebook files must be byte-identical afterwards and the
-notebooks folder must hold no new files.
+full-page screenshot of the whole notebook goes to results/ (JupyterLab's windowing is off for the run,
+so that every cell is laid out; the check fails if the last cell would not be in the picture). The
+notebook files must be byte-identical afterwards and the notebooks folder must hold no new files.
 
 With ``--site DIR`` (the documentation site `make docs` builds, docs/_build/html) the same browser then
 opens the site as a reader would, served over HTTP from a loopback port (a static server of this run):
@@ -23,7 +24,8 @@ run (a temporary folder), so neither the user's settings nor the run's state lea
 opened notebook is trusted in that private signature store only, as a reviewer who trusts it would,
 so that any JavaScript output it stores (an embedded animation) would run. The server, the browser and
 any process they started are stopped by PID on every exit. Any failure ends the run with status 1 and
-one line `browser-check: FAILED: ...`.
+one line `browser-check: FAILED: ...`; a Chromium that closes under a virtual memory limit (`ulimit -v`,
+where Playwright reports only TargetClosedError) is named as such, with the limit.
 """
 
 from __future__ import annotations
@@ -62,6 +64,23 @@ CHROMIUM_ARGS = [
 
 class CheckFailed(Exception):
     """A check did not hold; the message is the one line printed."""
+
+
+def address_space_limit() -> int | None:
+    """This process's limit of virtual memory (``ulimit -v``, RLIMIT_AS) in bytes, None if there is none."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    return None if soft == resource.RLIM_INFINITY else soft
+
+
+def memory_limit_message(limit: int) -> str:
+    """What a browser that closed under an address-space limit means (Playwright says only that its target
+    closed): Chromium reserves far more address space than it uses, gigabytes for its JavaScript heaps."""
+    return (
+        f"Chromium closed under a virtual memory limit of {limit / 2**20:.0f} MiB (ulimit -v): it reserves far "
+        "more address space than it uses; run without the limit (ulimit -v unlimited)"
+    )
 
 
 def _terminate(signum, frame):  # a signal ends the run through the same cleanup as a failure
@@ -193,6 +212,11 @@ class Lab:
         notification = state / "settings" / "@jupyterlab" / "apputils-extension" / "notification.jupyterlab-settings"
         notification.parent.mkdir(parents=True)
         notification.write_text(json.dumps({"fetchNews": "false"}))
+        # every cell in the page, not only those in view (JupyterLab's default windowing renders the cells
+        # near the viewport), so that the screenshot shows the whole notebook
+        tracker = state / "settings" / "@jupyterlab" / "notebook-extension" / "tracker.jupyterlab-settings"
+        tracker.parent.mkdir(parents=True)
+        tracker.write_text(json.dumps({"windowingMode": "none"}))
         self.env["JUPYTER_PLATFORM_DIRS"] = "1"
 
     def trust(self, notebook: Path) -> None:
@@ -298,6 +322,17 @@ PANEL = ".jp-NotebookPanel:not(.lm-mod-hidden)"
 WIDGET = "window.jupyterapp.shell.currentWidget"
 LOADED_FIGURES = f"""() => Array.from(document.querySelectorAll('{PANEL} .jp-OutputArea-output img'))
     .filter(i => i.complete && i.naturalWidth > 0).length"""
+
+
+# the notebook's last cell is laid out inside the window (with its output, if it stores one)
+LAST_CELL_SHOWN = f"""(outputs) => {{
+    const cells = document.querySelectorAll('{PANEL} .jp-Notebook .jp-Cell');
+    const last = cells[cells.length - 1];
+    if (!last) return false;
+    const box = last.getBoundingClientRect();
+    const rendered = !outputs || last.querySelector('.jp-OutputArea-output') !== null;
+    return box.height > 0 && box.bottom <= window.innerHeight && rendered;
+}}"""
 
 
 class Browser:
@@ -595,6 +630,11 @@ def check(args: argparse.Namespace) -> str:
             )
             page.set_viewport_size({"width": 1400, "height": min(max(900, height + 200), 30000)})
             page.wait_for_timeout(500)
+            outputs = bool(stored["cells"][-1].get("outputs"))
+            if not page.evaluate(LAST_CELL_SHOWN, outputs):
+                raise CheckFailed(
+                    f"the screenshot would not reach the last of the {len(stored['cells'])} cells of {args.open}"
+                )
             tmp_shot = shot.with_name(f".{shot.name}.tmp.png")
             page.screenshot(path=str(tmp_shot), full_page=True)
             os.replace(tmp_shot, shot)
@@ -648,6 +688,8 @@ def main(argv: list[str] | None = None) -> int:
         failure = str(e)
     except Exception as e:  # a Playwright timeout or similar: still one line
         failure = f"{type(e).__name__}: {(str(e).strip().splitlines() or [''])[0]}"
+        if type(e).__name__ == "TargetClosedError" and (limit := address_space_limit()):
+            failure = memory_limit_message(limit)
     else:
         failure = ""
     finally:
