@@ -23,6 +23,18 @@ def test_high_frequency_fraction_of_two_tones():
         metrics.high_frequency_fraction(np.zeros((1, 2)), T, 5.0)
 
 
+def test_dominant_frequency_is_the_strongest_tone_whatever_the_offset():
+    T = 1e-3
+    t = T * np.arange(4000)
+    weak, strong = 0.1 * np.sin(2 * np.pi * 1.0 * t), 0.3 * np.sin(2 * np.pi * 7.0 * t)
+    assert metrics.dominant_frequency(5.0 + weak + strong, T) == pytest.approx(7.0)  # the offset is not 0 Hz
+    both = np.column_stack([weak, 0.2 * np.sin(2 * np.pi * 11.0 * t)])  # the components' energies add
+    assert metrics.dominant_frequency(both, T) == pytest.approx(11.0)
+    assert metrics.dominant_frequency(np.full(100, 3.0), T) == 0.0
+    with pytest.raises(ValueError, match="a window of 1 sample"):
+        metrics.dominant_frequency(np.zeros(1), T)
+
+
 def test_a_smooth_pulse_is_smooth_and_a_ringing_one_is_not():
     T = 1e-3
     t = T * np.arange(3000)

@@ -18,6 +18,7 @@ __all__ = [
     "first_time_within",
     "relative_drift",
     "high_frequency_fraction",
+    "dominant_frequency",
     "delivered_dp",
     "error_rebound",
     "speed_ripple_fraction",
@@ -81,6 +82,22 @@ def high_frequency_fraction(v, period_s: float, band_hz: float) -> float:
         return 0.0
     freqs = np.fft.rfftfreq(v.shape[0], period_s)
     return float(power[freqs > band_hz].sum() / total)
+
+
+def dominant_frequency(v, period_s: float) -> float:
+    """The frequency (Hz) at which ``v`` (samples in rows, components in columns) has most of its energy:
+    the largest bin of the discrete Fourier transform of the window, its mean removed first (so that a
+    steady offset is not read as the slowest frequency), the components' energies summed; where a ringing
+    or a chattering signal sits.  0 for a constant signal.
+    """
+    v = np.asarray(v, dtype=float)
+    v = v[:, None] if v.ndim == 1 else v
+    if v.shape[0] < 2:
+        raise ValueError(f"a window of {v.shape[0]} sample(s) has no spectrum; it needs at least 2")
+    power = np.sum(np.abs(np.fft.rfft(v - v.mean(axis=0), axis=0)) ** 2, axis=1)
+    if not power.any():
+        return 0.0
+    return float(np.fft.rfftfreq(v.shape[0], period_s)[int(np.argmax(power))])
 
 
 def error_rebound(err) -> float:
