@@ -217,3 +217,28 @@ def test_a_schematic_of_a_law_without_a_proxy_zone_is_refused(man, ctl, exp):
     pid_like = dataclasses.replace(ctl, method2=dataclasses.replace(ctl.method2, limit=math.inf))
     with pytest.raises(ValueError, match="method2 with Kp = 2.0 and dp_lm = inf has no proxy zone to draw"):
         plots.fig11_proxy_joint(man, exp, pid_like)
+
+
+def test_the_markdown_tables_print_metrics_at_their_units_resolution():
+    """No rounding-level digits in a compared output: a metric to its unit's resolution, a count or a
+    statistic without a unit to four significant digits; the claims' values grouped by the run they read."""
+    recs = [
+        {"experiment": "step", "controller": c, "metrics": {"overshoot_deg": v, "peak_tip_speed_m_s": 0.96049}}
+        for c, v in (("method1", 0.003893), ("method2", 8.3512))
+    ]
+    table = report.summary_markdown(recs)
+    assert "| overshoot_deg | < 0.01 | 8.35 |" in table and "| peak_tip_speed_m_s | 0.96 | 0.96 |" in table
+    values = {"step/method1/overshoot_deg": 0.0005687, "step/method1/rise_time_s": 1.0123, "sweep/paired_draws": 512}
+    doc = {
+        "claims": [
+            {
+                "id": "C1",
+                "quote": "q",
+                "where": "w",
+                "rule": "r",
+                "nominal": {"state": "holds", "holds": True, "values": values, "detail": ""},
+            }
+        ]
+    }
+    row = next(line for line in report.claims_markdown(doc).splitlines() if line.startswith("| C1 "))
+    assert "step/method1: overshoot_deg < 0.01, rise_time_s 1.01<br>sweep: paired_draws 512" in row

@@ -60,6 +60,14 @@ def format_metric(key: str, value) -> str:
     return f"{value:.{decimals}f}"
 
 
+def _table_value(key: str, value) -> str:
+    """A value of a Markdown table by its name: a metric (a name with a unit suffix of :data:`RESOLUTION`) by
+    :func:`format_metric`, to its unit's resolution; a count or a statistic (no unit) by :func:`format_value`."""
+    if any(key.endswith(suffix) for suffix, _ in RESOLUTION):
+        return format_metric(key, value)
+    return format_value(value)
+
+
 def metrics_line(rec: dict, keys=None) -> str:
     """``step / method1: overshoot_deg < 0.01, rise_time_s 1.04``: the ``keys`` (default all) of a record of
     :func:`pbsm.scenarios.experiments.report`, each by :func:`format_metric`."""
@@ -100,8 +108,9 @@ _EACH_RECORD = "Each record of `metrics.json` holds its own provenance, with the
 def summary_markdown(
     records: list[dict], title: str = "Metrics of every experiment and controller", provenance: dict | None = None
 ) -> str:
-    """One Markdown table per experiment, a column per controller; with ``provenance``, a section saying
-    how it was made (:func:`provenance_markdown`)."""
+    """One Markdown table per experiment, a column per controller, each metric to its unit's resolution
+    (:func:`format_metric`); with ``provenance``, a section saying how it was made
+    (:func:`provenance_markdown`)."""
     lines = [f"# {title}", ""]
     by_exp: dict = {}
     for rec in records:
@@ -110,7 +119,7 @@ def summary_markdown(
         lines += [f"## {label}", "", "| metric | " + " | ".join(r["controller"] for r in recs) + " |"]
         lines.append("| --- |" + " ---: |" * len(recs))
         for key in recs[0]["metrics"]:
-            lines.append(f"| {key} | " + " | ".join(format_value(r["metrics"][key]) for r in recs) + " |")
+            lines.append(f"| {key} | " + " | ".join(_table_value(key, r["metrics"][key]) for r in recs) + " |")
         lines.append("")
     if provenance is not None:
         lines += [provenance_markdown(provenance)]
@@ -121,9 +130,10 @@ def summary_markdown(
 
 def claims_markdown(doc: dict, title: str = "The paper's claims on the nominal arm") -> str:
     """A Markdown table of :func:`pbsm.scenarios.claims.claims_json`'s document: claim, the paper's words, where,
-    rule, the values read, verdict (its state, and for a claim that does not hold which part fails or
-    lies inside the margin), what changed from the previous rule and why; with an ensemble
-    (:func:`pbsm.scenarios.ensembles.ensemble_claims`) also the arms in each state and the drivers."""
+    rule, the values read (by run, each metric to its unit's resolution), verdict (its state, and for a claim
+    that does not hold which part fails or lies inside the margin), what changed from the previous rule and
+    why; with an ensemble (:func:`pbsm.scenarios.ensembles.ensemble_claims`) also the arms in each state and
+    the drivers."""
     ensemble = any("ensemble" in c for c in doc["claims"])
     head = "| claim | the paper | where | rule | values | verdict | changed |"
     lines = [
@@ -135,7 +145,11 @@ def claims_markdown(doc: dict, title: str = "The paper's claims on the nominal a
     for c in doc["claims"]:
         nominal = c["nominal"]
         state = nominal.get("state", "holds" if nominal["holds"] else "does not hold")
-        values = "<br>".join(f"{k}: {format_value(v)}" for k, v in nominal["values"].items())
+        runs: dict[str, list[str]] = {}  # the values a rule read, by the run they come from
+        for key, value in nominal["values"].items():
+            run, _, name = key.rpartition("/")
+            runs.setdefault(run, []).append(f"{name} {_table_value(name, value)}")
+        values = "<br>".join(f"{run}: {', '.join(items)}" if run else ", ".join(items) for run, items in runs.items())
         verdict = state if state == "holds" else f"**{state}**: {nominal['detail']}"
         changes = "<br>".join(
             f"{ch['old rule']} \u2192 {ch['new rule']} ({ch['why']}; before: {ch['old verdict']})"
