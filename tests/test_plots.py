@@ -116,6 +116,41 @@ def test_switch_figure_overlays_both_controllers_and_shades_before_the_switch(re
     assert all(colour == style.color(c) for c, colour in _controller_lines(fig))
 
 
+def test_the_switch_and_push_figures_of_both_methods_share_their_limits(results, exp):
+    """Figs. 9 and 15, 10 and 16 are read against each other: positions from the circle or the push, the
+    speed from every controller's run, whichever pair a figure draws."""
+    for experiment, draw in (("switch", plots.fig_switch), ("push", plots.fig_push)):
+        every = [results[(experiment, c, None)] for c in PAPER]
+        top = plots.speed_ylim(every)
+        peak = max(float(np.hypot(*r.dr.T).max()) for r in every)
+        assert peak < top <= 1.25 * peak + 0.5 and top % 0.5 == 0
+        pairs = [[results[(experiment, k, None)] for k in pair] for pair in (PAPER[0::2], PAPER[1::2])]
+        figs = [draw(pair, exp, experiment, speed_max=top) for pair in pairs]
+        limits = [[ax.get_ylim() for ax in fig.axes] for fig in figs]
+        assert limits[0] == limits[1]
+        assert all(fig.axes[2 if experiment == "switch" else 1].get_ylim() == (0.0, top) for fig in figs)
+    (x0, x1), (y0, y1) = plots.switch_limits_cm(exp)
+    c = exp.circle
+    assert x0 < 100 * (c.centre_x_m - c.diameter_m / 2) and 100 * (c.centre_x_m + c.diameter_m / 2) < x1
+    assert x1 - x0 == pytest.approx(y1 - y0)
+    assert plots.push_distance_ylim_cm(exp)[1] > 100 * exp.push.distance_max_m
+    with pytest.raises(ValueError, match="no runs given"):
+        plots.speed_ylim([])
+
+
+def test_the_step_figures_q2_legend_names_only_the_band_and_sits_clear_of_the_curves(results, exp):
+    fig = plots.fig_step([results[("step", c, None)] for c in ("pid-cartesian", "pid-joint", "method1")], exp, "8")
+    legend = fig.axes[1].get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == [legend.get_texts()[0].get_text()]
+    assert legend.get_texts()[0].get_text().startswith("C1: q2 within")
+    fig.canvas.draw()
+    box = legend.get_window_extent().transformed(fig.axes[1].transData.inverted())
+    for line in fig.axes[1].lines:  # no run's q2 passes under the legend after the steps' transients
+        t, q = line.get_xdata(), line.get_ydata()
+        inside = (t >= box.x0) & (t <= box.x1) & (q >= box.y0) & (q <= box.y1)
+        assert not inside.any(), line.get_label()
+
+
 def test_legends_are_never_below_the_style_size(results, exp, man):
     figs = [plots.fig_joint_tracking(results[("circle", "method1", exp.circle.period_slow_s)], "j")]
     figs += [plots.fig02_proxy_cartesian(man, exp), plots.fig11_proxy_joint(man, exp)]

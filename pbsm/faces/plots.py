@@ -24,6 +24,9 @@ __all__ = [
     "fig11_proxy_joint",
     "fig_joint_tracking",
     "circle_error_ylim_mm",
+    "speed_ylim",
+    "switch_limits_cm",
+    "push_distance_ylim_cm",
     "fig_tip_errors",
     "step_limits_deg",
     "fig_step",
@@ -525,6 +528,35 @@ def fig_tip_errors(runs, title: str, ymax_mm: float | None = None):
     return fig
 
 
+def speed_ylim(runs) -> float:
+    """The tip-speed scale (m/s) that the figures of one experiment share (Figs. 9 and 15, 10 and 16): the
+    largest tip speed of ``runs`` (those of every controller, so that both notebooks draw to one scale)
+    with a quarter of room, rounded up to 0.5 m/s."""
+    runs = list(runs.values()) if isinstance(runs, dict) else list(runs)
+    if not runs:
+        raise ValueError("no runs given; a speed scale needs at least one")
+    runs = _check_runs(runs, runs[0].meta.get("experiment"))  # all of one experiment
+    top = 1.25 * max(float(np.hypot(*res.dr.T).max()) for res in runs)
+    return 0.5 * math.ceil(top / 0.5)
+
+
+def switch_limits_cm(exp: Experiments) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The tip's x and y limits (cm) of every switch figure (Figs. 9, 15), from the circle: its centre plus
+    and minus the radius and a quarter of it, for the time panels and the path alike."""
+    c = exp.circle
+    half = 100 * 1.25 * c.diameter_m / 2
+    return (100 * c.centre_x_m - half, 100 * c.centre_x_m + half), (
+        100 * c.centre_y_m - half,
+        100 * c.centre_y_m + half,
+    )
+
+
+def push_distance_ylim_cm(exp: Experiments) -> tuple[float, float]:
+    """The distance limits (cm) of every push figure (Figs. 10, 16): from the target to the farthest push
+    of the experiment and a quarter of it."""
+    return 0.0, 100 * 1.25 * exp.push.distance_max_m
+
+
 def step_limits_deg(exp: Experiments) -> tuple[tuple[float, float], tuple[float, float]]:
     """The angle limits (deg) of every step figure (Figs. 7, 8, 14), from the step's set points: q1 from a
     quarter of the step below the low set point to a quarter above the high one; q2 the same span
@@ -554,10 +586,11 @@ def fig_step(runs, exp: Experiments, title: str):
             ax.set_ylim(*lim)
             ax.set_ylabel(f"q{j + 1} (deg)")
         q2 = exp.step.q2_deg
-        axes[1].axhspan(q2 - held, q2 + held, color=style.EXCLUDED, alpha=0.35, lw=0,
-                        label=f"C1: q2 within {held:g}° of its set point")  # fmt: skip
+        band = axes[1].axhspan(q2 - held, q2 + held, color=style.EXCLUDED, alpha=0.35, lw=0,
+                               label=f"C1: q2 within {held:g}° of its set point")  # fmt: skip
         _legend(axes[0], loc="upper right")
-        _legend(axes[1], loc="lower right")
+        # q2's runs are those of q1's legend (dashed): only the band here, at the top, clear of the curves
+        axes[1].legend(handles=[band], loc="upper right", fontsize=style.LEGEND_FONTSIZE)
         axes[1].set_xlabel("t (s)")
         axes[1].set_xlim(0.0, first.t[-1])
         axes[0].set_title(title)
@@ -565,10 +598,13 @@ def fig_step(runs, exp: Experiments, title: str):
     return fig
 
 
-def fig_switch(runs, exp: Experiments, title: str):
+def fig_switch(runs, exp: Experiments, title: str, speed_max: float | None = None):
     """The discontinuous change of circle (Figs. 9, 15), every run on the same axes: the tip's x and y
     against time, its speed, and its path from the switch on.  Drawn from one revolution of the first
-    circle before the switch; that time, which the switch metrics leave out, is shaded."""
+    circle before the switch; that time, which the switch metrics leave out, is shaded.  The positions on
+    the limits of :func:`switch_limits_cm`, the speed up to ``speed_max`` (m/s; default
+    :func:`speed_ylim` of ``runs``; pass that of every controller's run to draw Figs. 9 and 15 to one
+    scale)."""
     runs = _check_runs(runs, "switch")
     first = runs[0]
     t_sw = exp.switch.switch_time_s
@@ -598,9 +634,15 @@ def fig_switch(runs, exp: Experiments, title: str):
         left[2].set_ylabel("tip speed (m/s)")
         left[2].set_xlabel("t (s)")
         left[2].set_xlim(t_from, first.t[-1])
+        xlim, ylim = switch_limits_cm(exp)
+        left[0].set_ylim(*xlim)
+        left[1].set_ylim(*ylim)
+        left[2].set_ylim(0.0, speed_ylim(runs) if speed_max is None else speed_max)
         path.plot(100 * first.r_d[after, 0], 100 * first.r_d[after, 1], color=style.REFERENCE, ls="--", lw=1)
         path.plot(100 * first.r_d[after][0, 0], 100 * first.r_d[after][0, 1], "x", color=style.REFERENCE, ms=11,
                   mew=2.5, label="desired point just after the switch")  # fmt: skip
+        path.set_xlim(*xlim)
+        path.set_ylim(*ylim)
         path.set_aspect("equal")
         path.set_xlabel("x (cm)")
         path.set_ylabel("y (cm)")
@@ -622,10 +664,12 @@ def push_windows(res) -> list[tuple[float, float]]:
     return out
 
 
-def fig_push(runs, exp: Experiments, title: str):
+def fig_push(runs, exp: Experiments, title: str, speed_max: float | None = None):
     """Pushed away and released (Figs. 10, 16), every run on the same axes: the tip's distance from the
     target and its speed.  The periods the push metrics leave out (the rest before the first push and
-    every drag and hold, up to the release) are shaded."""
+    every drag and hold, up to the release) are shaded.  The distance on the limits of
+    :func:`push_distance_ylim_cm`, the speed up to ``speed_max`` (m/s; default :func:`speed_ylim` of
+    ``runs``; that of every controller's run draws Figs. 10 and 16 to one scale)."""
     runs = _check_runs(runs, "push")
     first = runs[0]
     target = np.array([exp.push.target_x_m, exp.push.target_y_m])
@@ -645,7 +689,9 @@ def fig_push(runs, exp: Experiments, title: str):
             axes[0].plot(res.t, 100 * np.hypot(*(res.r - target).T), **kw)
             axes[1].plot(res.t, np.hypot(*res.dr.T), **kw)
         axes[0].set_ylabel("distance to target (cm)")
+        axes[0].set_ylim(*push_distance_ylim_cm(exp))
         axes[1].set_ylabel("tip speed (m/s)")
+        axes[1].set_ylim(0.0, speed_ylim(runs) if speed_max is None else speed_max)
         axes[1].set_xlabel("t (s)")
         axes[1].set_xlim(first.t[0], first.t[-1])
         axes[0].set_title(title)
@@ -842,6 +888,8 @@ def paper_figures(results: dict, exp: Experiments, man: Manipulator | None = Non
     slow, fast = exp.circle.period_slow_s, exp.circle.period_fast_s
     figs = {}
     ymax = circle_error_ylim_mm([results[("circle", "method1", p)] for p in (slow, fast)])  # Fig. 6's scale
+    every = ("method1", "method2", "pid-cartesian", "pid-joint")  # Figs. 9/15 and 10/16 on one speed scale
+    speeds = {e: speed_ylim([results[(e, k, None)] for k in every]) for e in ("switch", "push")}
     for c, pid, (f_joint, f_err, f_step, f_switch, f_push) in (
         ("method1", "pid-cartesian", ("fig05", "fig06", "fig07", "fig09", "fig10")),
         ("method2", "pid-joint", ("fig12", "fig13", "fig14", "fig15", "fig16")),
@@ -858,10 +906,16 @@ def paper_figures(results: dict, exp: Experiments, man: Manipulator | None = Non
         step_runs = [results[("step", c, None)]] + ([results[("step", "method1", None)]] if c == "method2" else [])
         figs[f"{f_step}_{c}_step"] = fig_step(step_runs, exp, f"Fig. {n['s']}: {style.label(c)}, step of q1")
         figs[f"{f_switch}_{c}_switch"] = fig_switch(
-            [results[("switch", k, None)] for k in (c, pid)], exp, f"Fig. {n['t']}: discontinuous change of circle"
+            [results[("switch", k, None)] for k in (c, pid)],
+            exp,
+            f"Fig. {n['t']}: discontinuous change of circle",
+            speed_max=speeds["switch"],
         )
         figs[f"{f_push}_{c}_push"] = fig_push(
-            [results[("push", k, None)] for k in (c, pid)], exp, f"Fig. {n['p']}: pushed and released"
+            [results[("push", k, None)] for k in (c, pid)],
+            exp,
+            f"Fig. {n['p']}: pushed and released",
+            speed_max=speeds["push"],
         )
     figs["fig08_pid_step"] = fig_step(
         [results[("step", c, None)] for c in ("pid-cartesian", "pid-joint", "method1")],
