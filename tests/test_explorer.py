@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from pbsm.faces import explorer
 
@@ -100,6 +101,21 @@ def test_draw_redraws_with_the_new_gains(table_i, low_limit, ctl):
     assert f"rms {low_limit['metrics']['circle']['rms_error_mm']:.1f} mm" in axes["circle_error"].get_title()
     with pytest.raises(ValueError, match="axes step_law are missing"):
         explorer.draw({k: v for k, v in axes.items() if k != "step_law"}, low_limit)
+
+
+def test_the_figure_has_one_legend_below_its_panels_whatever_is_redrawn(table_i, low_limit, ctl):
+    """No legend inside a panel, where a stiff gain's oscillation ran under it: one for the figure, below
+    the four panels, replaced (not added to) by each redraw, naming every line once."""
+    fig, axes = explorer.figure()
+    explorer.draw(axes, table_i, ctl=ctl)
+    explorer.draw(axes, low_limit, baseline=table_i, ctl=ctl)
+    assert [ax.get_legend() for ax in axes.values()] == [None] * 4
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert len(labels) == len(set(labels)) and {"these gains", "Table I", "joint 1", "limit"} <= set(labels)
+    FigureCanvasAgg(fig).draw()
+    top = legend.get_window_extent().y1
+    assert all(top <= ax.get_window_extent().y0 for ax in (axes["step_q2"], axes["circle_error"]))
 
 
 @pytest.mark.parametrize(

@@ -279,7 +279,6 @@ def draw(
             f"peak {m['peak_joint_speed_rad_s']:.2f} rad/s"
         )
         axes["step_q2"].set_title(f"the held joint: q2 off by up to {m['q2_deviation_deg']:.1f} deg")
-        axes["step_q1"].legend(fontsize=style.LEGEND_FONTSIZE, loc="lower right")
 
         ax = axes["step_law"]
         signed = ctrl.law != "cartesian"  # the joint law's output per joint, the Cartesian force's norm
@@ -294,7 +293,6 @@ def draw(
         ax.set_xlim(0.0, step.t[-1])
         ax.set_xlabel("t (s)")
         ax.set_title(f"step: the law's output, peak {m['peak_law_output']:.3g} {units['limit']}")
-        ax.legend(fontsize=style.LEGEND_FONTSIZE, loc="lower right")
 
         ax = axes["circle_error"]
         circle = runs["circle"]
@@ -307,9 +305,23 @@ def draw(
         ax.set_ylabel("|r_d - r| (mm)")
         ax.set_xlabel("t (s)")
         ax.set_xlim(0.0, circle.t[-1])
-        ax.legend(fontsize=style.LEGEND_FONTSIZE, loc="upper right")
+        _figure_legend(axes["step_q1"].figure, axes.values())
         gains = ", ".join(f"{SYMBOLS[g]} = {v:.3g} {units[g]}".rstrip() for g, v in runs["gains"].items())
         axes["step_q1"].figure.suptitle(f"{style.label(ctrl.name)}: {gains}", fontsize=style.RC["axes.titlesize"])
+
+
+def _figure_legend(fig, axes) -> None:
+    """One legend for the four panels, below them, so that it covers no curve whatever the gains draw (a
+    legend inside a panel hid the oscillation of a stiff Kp); the one of the previous draw is replaced."""
+    for old in list(fig.legends):
+        old.remove()
+    entries: dict = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            entries.setdefault(label, handle)
+    fig.legend(
+        entries.values(), entries.keys(), loc="outside lower center", ncol=len(entries), fontsize=style.LEGEND_FONTSIZE
+    )
 
 
 def _png(fig) -> bytes:
