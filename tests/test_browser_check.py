@@ -144,6 +144,9 @@ def test_the_site_check_names_a_site_that_was_not_built(tmp_path):
     why = browser_check.missing_site(tmp_path, "05_comparison.ipynb")
     assert why == f"no index.html in {tmp_path}: `make docs` builds the site"
     (tmp_path / "index.html").write_text("<html></html>")
+    assert "no docs/index.html" in browser_check.missing_site(tmp_path, "05_comparison.ipynb")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "index.html").write_text("<html></html>")
     assert "no notebooks/05_comparison.html" in browser_check.missing_site(tmp_path, "05_comparison.ipynb")
     (tmp_path / "notebooks").mkdir()
     (tmp_path / "notebooks" / "05_comparison.html").write_text("<html></html>")

@@ -442,6 +442,10 @@ class Site:
         self.thread.join(timeout=5)
 
 
+SITE_INDEX = "docs/index.html"
+"""The site's front page (docs/conf.py: root_doc); the folder's index.html only redirects to it."""
+
+
 def site_page(notebook: str) -> str:
     """The site's page of a notebook (docs/conf.py reads the notebooks where they are, in notebooks/)."""
     return f"notebooks/{Path(notebook).stem}.html"
@@ -449,7 +453,7 @@ def site_page(notebook: str) -> str:
 
 def missing_site(folder: Path, notebook: str) -> str:
     """Why the built site in ``folder`` cannot be checked (empty if it can)."""
-    for page in ("index.html", site_page(notebook)):
+    for page in ("index.html", SITE_INDEX, site_page(notebook)):
         if not (folder / page).is_file():
             return f"no {page} in {folder}: `make docs` builds the site"
     return ""
@@ -480,7 +484,7 @@ def check_site(args: argparse.Namespace, browser, stored_images: int) -> str:
 
     root = Path(args.site).resolve()
     shots = Path(args.screenshot).resolve().parent
-    pages = {"index.html": shots / "site-index.png", site_page(args.open): shots / f"site-{Path(args.open).stem}.png"}
+    pages = {SITE_INDEX: shots / "site-index.png", site_page(args.open): shots / f"site-{Path(args.open).stem}.png"}
     with Site(root) as site:
         context = browser.new_context(viewport={"width": 1400, "height": 900})
         try:
@@ -505,7 +509,7 @@ def check_site(args: argparse.Namespace, browser, stored_images: int) -> str:
             )
             page.on("requestfailed", lambda r: bad.append(f"{r.failure} {r.url}") if r.url.startswith(ours) else None)
             page.on("pageerror", lambda e: errors.append((str(e).strip().splitlines() or [repr(e)])[0]))
-            links: list[str] = []
+            links: list[str] = [f"{ours}index.html"]  # the folder's own index, which redirects to SITE_INDEX
             images = figures = 0
             for rel, shot in pages.items():
                 response = page.goto(f"{site.url}/{rel}", wait_until="load")
@@ -523,7 +527,7 @@ def check_site(args: argparse.Namespace, browser, stored_images: int) -> str:
                         f"the site's {rel} shows {len(unloaded)} image(s) not loaded, the first {unloaded[0]}"
                     )
                 images += sum(ok for _, ok in page.evaluate(PAGE_IMAGES))
-                if rel != "index.html":
+                if rel != SITE_INDEX:
                     figures = page.evaluate(OUTPUT_FIGURES)
                     if figures < stored_images:
                         stored = f"the {stored_images} its notebook stores"
