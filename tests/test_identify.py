@@ -225,3 +225,29 @@ def test_design_and_reference_arguments_are_checked(log, tmp_path):
     assert_one_line_error(run_pbsm("run", "reference", "--controller", "pid-joint"), "--reference FILE")
     assert_one_line_error(run_pbsm("identify", "--design", "--out", str(tmp_path / "x.csv")), "--params")
     assert_one_line_error(run_pbsm("identify"), "needs a LOG")
+
+
+def test_coverage_over_drawn_arms_of_a_designed_excitation(man, short_design):
+    """Arms whose fitted estimates are drawn from their ranges (the others at the file's values) play the
+    real arm; the excitation designed on the model is run on each with the encoder's rounding, the
+    regulators and the hysteresis; the fit starts at the model's values.  The count of intervals that
+    hold the drawn value must reach the 5 % quantile of Binomial(n, level): calibrated intervals fail
+    this one time in twenty at most."""
+    from scipy.stats import binom
+
+    from pbsm.identification import design
+    from pbsm.scenarios import ensembles
+
+    keys = ("arm.link2.mass_kg", "muscles_joint1.lever_m", "pneumatics.time_constant_s")
+    d = design.design(man, keys, settings=short_design, seed=0)
+    theta, arms = ensembles.draw_arms(man, 3, seed=11, keys=keys)
+    inside, total = 0, 0
+    for row, arm in zip(theta, arms, strict=True):
+        log, _ = design.simulated_log(arm, d.q_d)
+        res = fit.identify(log, man, keys)
+        for key, truth in zip(keys, row, strict=True):
+            lo, hi = res.intervals_data[key]
+            inside += lo <= truth <= hi
+            total += 1
+    level = load_identification().fit.interval_level
+    assert inside >= binom.ppf(0.05, total, level), (inside, total)

@@ -28,7 +28,7 @@ from pbsm.params import Controllers, Experiments, Identification, Manipulator, l
 from pbsm.physics import arm
 from pbsm.scenarios import experiments, simulate, trajectories
 
-__all__ = ["Design", "design", "write_path"]
+__all__ = ["Design", "design", "write_path", "simulated_log"]
 
 _RETRIES = 4  # runs of a candidate scaled down to the tip-speed limit before it is refused
 
@@ -99,6 +99,18 @@ def _tip_speed(jac, q: np.ndarray, dq: np.ndarray) -> float:
     return float(np.max(np.hypot(v[:, 0], v[:, 1])))
 
 
+def simulated_log(
+    man: Manipulator, q_d: np.ndarray, *, ctl: Controllers | None = None, exp: Experiments | None = None
+) -> tuple[logs.Log, simulate.Result]:
+    """The log an encoder would have recorded of the joint PID running the joint path ``q_d`` on the arm
+    ``man`` (its own model perfect): the angles rounded to the encoder's counts
+    (:func:`pbsm.scenarios.simulate.quantize`), the set points as sent; and the run.  A synthetic log of
+    an arm of one's choice, for a validation such as the coverage test."""
+    ref = trajectories.Reference.from_joint_path(q_d, man=man)
+    res = experiments.run(ref, "pid-joint", model_error=0.0, man=man, ctl=ctl, exp=exp)
+    return _log_of(res, man), res
+
+
 def _log_of(res: simulate.Result, man: Manipulator) -> logs.Log:
     return logs.Log(
         t=res.t - res.t[0],
@@ -142,8 +154,7 @@ def design(
         limit = settings.design.tip_speed_max_m_s
         for _ in range(_RETRIES):  # the loop's tip may overshoot the reference's speed: shrink until it holds
             q_d = centre + scale * amp * shape
-            ref = trajectories.Reference.from_joint_path(q_d, man=man)
-            res = experiments.run(ref, "pid-joint", model_error=0.0, man=man, ctl=ctl, exp=exp)
+            log, res = simulated_log(man, q_d, ctl=ctl, exp=exp)
             speed = float(np.max(np.hypot(res.dr[:, 0], res.dr[:, 1])))
             if speed <= limit:
                 break
@@ -155,7 +166,7 @@ def design(
         if sat > settings.design.saturation_max_fraction:
             scores.append(None)
             continue
-        score = fit.information(_log_of(res, man), man, keys, settings)
+        score = fit.information(log, man, keys, settings)
         scores.append(score)
         if best is None or score > best[0]:
             best = (score, q_d, scale, sat, speed)
