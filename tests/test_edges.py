@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import assert_one_line_error, install_plugin
 
-from pbsm import atomic, compile, params
+from pbsm import atomic, compile, lanes, params
 from pbsm.control import controllers
 from pbsm.control.controllers import get_controller
 from pbsm.control.pbsmc import pbsmc_step
@@ -76,8 +76,11 @@ def _last_time(res):
     return float(res.t[-1])
 
 
-@pytest.mark.parametrize(("threads", "reduce", "held"), [(1, None, 5), (2, _last_time, 2)])
-def test_a_batch_larger_than_the_memory_is_refused_before_allocating(man, ctl, exp, monkeypatch, threads, reduce, held):
+@pytest.mark.parametrize(("threads", "reduce"), [(1, None), (2, _last_time), (1, _last_time)])
+def test_a_batch_larger_than_the_memory_is_refused_before_allocating(man, ctl, exp, monkeypatch, threads, reduce):
+    # all the runs' arrays, or a reduced batch's: a block of runs per thread (LANES runs a call in lanes)
+    width = lanes.LANES if lanes.available() else 1
+    held = 5 if reduce is None else min(threads * width, 5)
     ref = experiments.reference("step", man, exp)
     ctrl = get_controller("method2")
     gains = ctrl.parameters(ctl, man.sampling.period_s)

@@ -520,9 +520,14 @@ def _bench(args) -> int:
     b = rec["batch"]
     print(f"law step in C: {rec['law_step_ns']:.1f} ns; compile of the closed loop: {rec['compile_s']:.1f} s")
     print(f"batch: {b['runs']} runs x {b['sim_duration_s']:g} s, simulated s per wall s (best thread count)")
+    per_call = (
+        f"{b['runs_per_call']} runs a call in AVX lanes"
+        if b.get("runs_per_call", 1) > 1
+        else "the single run's library"
+    )
     print(
         f"  {'pbsm-compiled':18s} {b['sim_s_per_wall_s']:8.0f}  ({b['wall_s']:.3g} s, {b['threads']} thread(s), "
-        "the single run's library, each run reduced to its tip path as it ends)"
+        f"{per_call}, each run reduced to its tip path as it ends)"
     )
     for name, p in rec["batch_peers"].items():
         print(

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from pbsm import compile, parametric
+from pbsm import compile, lanes, parametric
 from pbsm.control import controller_tick
 from pbsm.control.controller_tick import DIAG, controller_tick_with_model_error, tick_expressions
 from pbsm.control.controllers import MU, N_MODEL_ERROR, Controller, get_controller
@@ -355,18 +355,23 @@ class ChunkRunner:
     checks_finite: bool = False
 
 
-def _reports_nonfinite(steps: compile.LoopSteps) -> bool:
+def _reports_nonfinite(steps: compile.LoopSteps | lanes.LaneSteps) -> bool:
     """Whether the compiled loop's status is right on three probes: a NaN initial state (its check of
     what it reads once), a NaN in the first call's reference (its check of what it reads call by call)
     and a finite state so large that the step overflows (the IEEE flags it relies on for what it
     computes); the first and the last must make outputs that are not finite.  A compiler that assumes
-    finite maths or ignores the flags would break one; the loop's runs are then checked in NumPy."""
+    finite maths or ignores the flags would break one; the loop's runs are then checked in NumPy.
+    The lanes' loop (:class:`pbsm.lanes.LaneSteps`) is probed alike, on one run beside a healthy one."""
     n = 2
     for value, where in ((np.nan, 0), (np.nan, 1), (1e300, 0)):
         args = [np.zeros((1 if i == 0 else n, size)) for i, size in enumerate(steps.size_in)]
         args[where][0] = value
         res = [np.empty((n, size)) for size in steps.size_out]
-        status = steps(n, args, res)
+        if isinstance(steps, lanes.LaneSteps):  # the probed run in lane 1, a run of zeros in lane 0
+            healthy = [np.zeros_like(a) for a in args]
+            status = steps(n, [[h, a] for h, a in zip(healthy, args, strict=True)], [[None, r] for r in res])[1]
+        else:
+            status = steps(n, args, res)
         finite = all(np.all(np.isfinite(r)) for r in res)
         if where == 0 and finite:
             return False  # the probe did not probe
@@ -414,6 +419,30 @@ def chunk_runner(
             )
     _LAST_RUNNER = (key, _COMPILED[key])
     return _COMPILED[key]
+
+
+_LANE_RUNNERS: dict = {}
+
+
+def lane_runner(
+    man: Manipulator,
+    ctl: Controllers,
+    controller: Controller,
+    payload: bool = False,
+    model_man: Manipulator | None = None,
+) -> tuple[lanes.LaneSteps, bool] | None:
+    """The closed-loop step on :data:`pbsm.lanes.LANES` runs at a time (:func:`pbsm.lanes.compile_lanes`)
+    and whether its statuses can be trusted (:func:`_reports_nonfinite`); ``None`` where lanes are not
+    available (then a batch runs the single-run loop).  Built once per key, as :func:`chunk_runner`."""
+    controller = get_controller(controller)
+    key = (man, ctl, controller, payload, model_man)
+    if key not in _LANE_RUNNERS:
+        step = closed_loop_step(man, ctl, controller, payload, model_man)
+        name = chunk_name(step) + "_lanes"
+        tag = "_payload" if payload else ""
+        steps = lanes.compile_lanes(step, name, f"pbsm_lanes_{controller.ident}{tag}")
+        _LANE_RUNNERS[key] = None if steps is None else (steps, _reports_nonfinite(steps))
+    return _LANE_RUNNERS[key]
 
 
 def initial_state(man: Manipulator, ctl: Controllers, q0, controller: Controller | str = "method2") -> np.ndarray:
@@ -786,6 +815,19 @@ def _iterate(
     return states, y, None
 
 
+def _iterate_lanes(steps: lanes.LaneSteps, trusted: bool, refs, hands, fault_in, x0, gains, mus, outs) -> list:
+    """Up to :data:`pbsm.lanes.LANES` runs of the lanes' loop at once (:func:`lane_runner`), one per
+    model error in ``mus``, into the state and output arrays ``outs`` (a pair per run), as
+    :func:`_iterate` runs one; returns each run's status (``None`` where not ``trusted``)."""
+    n_pad = hands.shape[0]
+    for states, _ in outs:
+        states[0] = x0
+    held = (4, 5) if fault_in.shape[0] == n_pad else (3, 4, 5)
+    args = (x0, refs, hands, fault_in, gains, list(mus))
+    status = steps(n_pad, args, ([st[1:] for st, _ in outs], [y for _, y in outs]), held)
+    return [s if trusted else None for s in status]
+
+
 def _run(run, man, ctl, controller, ref, gains, mus, meta) -> list[Result]:
     """Iterate ``run`` over the reference, once per column of ``mus``."""
     n = len(ref)
@@ -871,15 +913,17 @@ def simulate_batch(
     model_man: Manipulator | None = None,
     reduce: Callable[[Result], object] | None = None,
 ) -> list:
-    """Run one closed loop per column of ``mus`` (N_MODEL_ERROR x B), each a call of the compiled loop.
+    """Run one closed loop per column of ``mus`` (N_MODEL_ERROR x B), compiled.
 
-    ``threads > 1`` runs that many closed loops at a time on as many threads (the compiled function
-    runs outside the GIL, each thread with its own work memory).  The inputs are laid out once for
-    all the runs.  Returns the :class:`Result` of every run: views of two arrays of the batch, 40
-    doubles a sample and run.
+    Where the processor has AVX (:func:`pbsm.lanes.available`), the runs go :data:`pbsm.lanes.LANES`
+    at a time through the lanes' loop (:func:`lane_runner`), each run's results those of its own run
+    bit for bit; elsewhere each run is a call of the single-run loop.  ``threads > 1`` runs that
+    many blocks (or runs) at a time on as many threads (the compiled code runs outside the GIL, each
+    thread with its own work memory).  The inputs are laid out once for all the runs.  Returns the
+    :class:`Result` of every run: views of two arrays of the batch, 40 doubles a sample and run.
 
     With ``reduce``, returns ``reduce(result)`` of every run instead, and keeps no time series: each
-    thread runs its loops in one pair of arrays of a single run, reused from run to run (memory per
+    thread runs its loops in the arrays of one block of runs, reused from block to block (memory per
     thread constant, and in cache), and ``result`` is valid only inside ``reduce``, which must copy
     what it keeps (a returned array that shares the run's memory is refused).
     """
@@ -891,11 +935,17 @@ def simulate_batch(
     if reduce is not None and not callable(reduce):
         raise ValueError(f"reduce {reduce!r} is not allowed; it must be a function of a Result, or None")
     run = chunk_runner(man, ctl, controller, True, _has_payload(ref), model_man)
+    lane_run = None
+    if run.steps is not None and mus.shape[1] > 1:
+        lane_run = lane_runner(man, ctl, controller, _has_payload(ref), model_man)
+        if lane_run is not None and run.checks_finite and not lane_run[1]:
+            lane_run = None  # the single-run loop's statuses hold, the lanes' would not: run it
+    width = lanes.LANES if lane_run is not None else 1  # runs of one call
     n = len(ref)
     refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, run)
     n_pad = hands.shape[0]
     shape_x, shape_y = (n_pad + 1, x0.size), (n_pad, run.fn.size1_out(1))
-    held = mus.shape[1] if reduce is None else min(threads, mus.shape[1])  # runs whose arrays exist at once
+    held = mus.shape[1] if reduce is None else min(threads * width, mus.shape[1])  # runs whose arrays exist at once
     memory.check_batch(n_pad, held, shape_x[1], shape_y[1])
     if reduce is None:
         # one block for all the runs: large enough for transparent huge pages, so that writing the
@@ -903,39 +953,53 @@ def simulate_batch(
         states_all = np.empty((mus.shape[1], *shape_x))
         y_all = np.empty((mus.shape[1], *shape_y))
 
-    def one(b: int):
-        mu = np.ascontiguousarray(mus[:, b])
+    def iterate(bs: range, outs) -> list:
+        mu = [np.ascontiguousarray(mus[:, b]) for b in bs]
+        if lane_run is not None:
+            return _iterate_lanes(*lane_run, refs, hands, fault_in, x0, gains, mu, outs)
+        return [_iterate(run, refs, hands, fault_in, x0, gains, mu[0], outs[0])[2]]
+
+    def one(bs: range) -> list:
         if reduce is None:
-            states, y, status = _iterate(run, refs, hands, fault_in, x0, gains, mu, (states_all[b], y_all[b]))
-            return _result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, status)
-        with _run_arrays(shape_x, shape_y) as out:
-            states, y, status = _iterate(run, refs, hands, fault_in, x0, gains, mu, out)
-            kept = reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, status))
-            where = _sharing(kept, out)
-        if where is not None:
-            raise ValueError(
-                f"reduce returned {type(kept).__name__} whose {where.removeprefix('the returned value') or 'value'} "
-                "shares the run's memory, which the next run overwrites; return copies (e.g. res.r.copy()) or numbers"
-            )
+            status = iterate(bs, [(states_all[b], y_all[b]) for b in bs])
+            return [
+                _result(controller, ref, states_all[b][:n], y_all[b][:n], gains, mus[:, b].copy(), faults, meta, st)
+                for b, st in zip(bs, status, strict=True)
+            ]
+        kept = []
+        with _run_arrays(shape_x, shape_y, len(bs)) as outs:
+            status = iterate(bs, outs)
+            for b, (states, y), st in zip(bs, outs, status, strict=True):
+                mu = mus[:, b].copy()
+                kept.append(reduce(_result(controller, ref, states[:n], y[:n], gains, mu, faults, meta, st)))
+                where = _sharing(kept[-1], [a for pair in outs for a in pair])
+                if where is not None:
+                    raise ValueError(
+                        f"reduce returned {type(kept[-1]).__name__} whose "
+                        f"{where.removeprefix('the returned value') or 'value'} shares the run's memory, which "
+                        "the next run overwrites; return copies (e.g. res.r.copy()) or numbers"
+                    )
         return kept
 
-    if threads == 1 or mus.shape[1] == 1:
-        return [one(b) for b in range(mus.shape[1])]
+    blocks = [range(b, min(b + width, mus.shape[1])) for b in range(0, mus.shape[1], width)]
+    if threads == 1 or len(blocks) == 1:
+        return [r for bs in blocks for r in one(bs)]
     if threads not in _POOLS:
         _POOLS[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="pbsm-batch")
-    return list(_POOLS[threads].map(one, range(mus.shape[1])))
+    return [r for rs in _POOLS[threads].map(one, blocks) for r in rs]
 
 
 @contextlib.contextmanager
-def _run_arrays(shape_x: tuple, shape_y: tuple):
-    """This thread's state and output arrays of one run of these shapes, held for the ``with`` and kept
-    for its next run (one pair per thread; a batch started inside another's ``reduce`` on the same
-    thread finds none free and gets its own)."""
+def _run_arrays(shape_x: tuple, shape_y: tuple, count: int = 1):
+    """This thread's state and output arrays of ``count`` runs of these shapes (a list of pairs), held
+    for the ``with`` and kept for its next block of runs (one set per thread; a batch started inside
+    another's ``reduce`` on the same thread finds none free and gets its own)."""
     runs = _LOCAL.__dict__.setdefault("run_arrays", {})
     key = (shape_x, shape_y)
-    held = runs.pop(key, None) or (np.empty(shape_x), np.empty(shape_y))
+    held = runs.pop(key, None) or []
+    held += [(np.empty(shape_x), np.empty(shape_y)) for _ in range(count - len(held))]
     try:
-        yield held
+        yield held[:count]
     finally:
         runs.clear()
         runs[key] = held

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pbsm import compile, opcount, params
+from pbsm import compile, lanes, opcount, params
 from pbsm.faces import cdemo
 from pbsm.faces.bench import peers
 from pbsm.scenarios import experiments, simulate
@@ -286,6 +286,7 @@ def run(quick: bool = False, progress=None, seed: int = 0) -> dict:
         "wall_s": wall,
         "threads": threads,
         "sim_s_per_wall_s": sim / wall,
+        "runs_per_call": lanes.LANES if simulate.lane_runner(case.man, case.ctl, case.spec) is not None else 1,
     }
     rec["batch_peers"] = {}
     for name, p in fast.items():
