@@ -227,3 +227,21 @@ def test_each_arm_draws_its_own_model_errors_for_both_methods(monkeypatch, man, 
         sweeps = out[arm][1]
         assert [s["per_run"]["model_error"] for s in sweeps][0] == [m.tolist() for m in seen[("method1", arm)]]
     assert not np.allclose(np.array(seen[("method1", 0)]), np.array(seen[("method1", 1)]))
+
+
+def test_a_block_in_lanes_reports_the_run_that_goes_non_finite_and_keeps_the_others(man, ctl, exp, keys):
+    ctrl = get_controller("method2")
+    ref = experiments.reference("step", man, exp).head(1200)
+    theta, arms = ensembles.draw_arms(man, 3, seed=2)
+    bad = theta[1].copy()
+    bad[keys.index("arm.link2.mass_kg")] = np.nan
+    jobs = [
+        _job(0, arms[0], theta[0], ctl, ctrl),
+        _job(1, arms[1], bad, ctl, ctrl),
+        _job(2, arms[2], theta[2], ctl, ctrl),
+    ]
+    out = ensembles.run_jobs(man, ctl, ctrl, ref, jobs, keys, width=3, threads=1, diverged=ensembles.diverged_run)
+    assert out[1] is None
+    for k in (0, 2):  # each as run alone (one run a call, no lanes)
+        alone = ensembles.run_jobs(man, ctl, ctrl, ref, [jobs[k]], keys, width=1, threads=1)[0]
+        assert np.array_equal(out[k].outputs, alone.outputs) and np.array_equal(out[k].q, alone.q)

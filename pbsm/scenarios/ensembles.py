@@ -20,7 +20,9 @@ Runs
     The parametric closed loop (:func:`pbsm.scenarios.simulate.closed_loop_step` with ``plant_params``),
     compiled once per controller: a run is one call of its loop over the whole run
     (:class:`pbsm.compile.LoopSteps`, the runs of a block on threads) with its arm (``theta``), its
-    controller parameters (gain scale) and its model error held.  In the virtual machine (or where the
+    controller parameters (gain scale) and its model error held, or, where the processor has AVX,
+    four runs a call in lanes (:func:`pbsm.scenarios.simulate.lane_runner`, each run's results its
+    own run's bit for bit), the calls of a block on threads.  In the virtual machine (or where the
     library cannot be opened for runs of any length), its chunk
     (:func:`pbsm.scenarios.simulate.closed_loop_chunk`) mapped over a block of runs instead.
 
@@ -57,7 +59,7 @@ import numpy as np
 from scipy import stats
 from scipy.stats import qmc
 
-from pbsm import compile, parametric
+from pbsm import compile, lanes, parametric
 from pbsm.control.controllers import PAPER_CONTROLLERS, get_controller
 from pbsm.params import Controllers, Experiments, Manipulator, estimates, with_values
 from pbsm.scenarios import claims, experiments, memory, sweep
@@ -68,11 +70,13 @@ from pbsm.scenarios.simulate import (
     ChunkRunner,
     DivergenceError,
     _iterate,
+    _iterate_lanes,
     _result,
     chunk_runner,
     closed_loop_chunk,
     initial_state,
     initial_state_from,
+    lane_runner,
     nominal_faults,
     reference_rows,
     state_layout,
@@ -300,8 +304,11 @@ def run_jobs(
     if ref.fault is not None and not isinstance(run, ChunkRunner):
         raise ValueError("a fault reference runs in the ensembles through the compiled loop only, not the VM's chunk")
     whole = isinstance(run, ChunkRunner)
-    # the runs whose time series exist at once: every one kept, else those on the threads (or a VM block)
-    held = len(jobs) if reduce is None else (min(threads, width, len(jobs)) if whole else width)
+    lane_run = _lanes(man, ctl, controller, tuple(keys), whole, len(jobs))
+    # the runs whose time series exist at once: every one kept, else those on the threads (a block of
+    # lanes each), or a VM block
+    per_call = lanes.LANES if lane_run is not None else 1
+    held = len(jobs) if reduce is None else (min(threads * per_call, width, len(jobs)) if whole else width)
     memory.check_batch(len(ref), held, state_layout(controller).size, N_Y)
     refs, hands = (None, None) if whole else _padded_inputs(ref)
     out = []
@@ -319,8 +326,16 @@ def run_jobs(
             threads,
             diverged,
             man,
+            lane_run,
         )
     return out
+
+
+def _lanes(man: Manipulator, ctl: Controllers, controller, keys: tuple[str, ...], whole: bool, jobs: int):
+    """The parametric closed loop on :data:`pbsm.lanes.LANES` runs at a time
+    (:func:`pbsm.scenarios.simulate.lane_runner`) where the runs go through the compiled loop and there
+    are several; else ``None`` (one run a call)."""
+    return lane_runner(man, ctl, controller, False, None, keys) if whole and jobs > 1 else None
 
 
 def fault_rows(ref, nominal: Manipulator, arm: Manipulator) -> np.ndarray:
@@ -349,11 +364,22 @@ def _diverged(controller, job) -> DivergenceError:
 
 
 def _run_whole(
-    run: ChunkRunner, ctl, controller, ref, block: list, threads: int, reduce, diverged=None, nominal=None
+    run: ChunkRunner,
+    ctl,
+    controller,
+    ref,
+    block: list,
+    threads: int,
+    reduce,
+    diverged=None,
+    nominal=None,
+    lane_run=None,
 ) -> list:
     """The results (or ``reduce(job, result)``) of the jobs of a block, each one call of the compiled loop
-    over the whole run (its arm, gains and model error held), ``threads`` at a time (``diverged``: see
-    :func:`run_jobs`; ``nominal``: the parameter set ``ref`` was built on, for a fault schedule)."""
+    over the whole run (its arm, gains and model error held), ``threads`` at a time, or with
+    ``lane_run`` (:func:`pbsm.scenarios.simulate.lane_runner`) :data:`pbsm.lanes.LANES` jobs a call
+    (``diverged``: see :func:`run_jobs`; ``nominal``: the parameter set ``ref`` was built on, for a
+    fault schedule)."""
     n = len(ref)
     refs, hands = reference_rows(ref, n, ref.packed())
     # each arm's first state and supply limit here, not on the threads: their builders share caches
@@ -368,10 +394,8 @@ def _run_whole(
         for job in block
     ]
 
-    def one(k: int):
-        job, (x0, fault) = block[k], starts[k]
-        gains, mu, theta = (np.ascontiguousarray(v, dtype=float) for v in (job.gains, job.mu, job.theta))
-        states, y, status = _iterate(run, refs, hands, fault, x0, gains, mu, theta=theta)
+    def finish(k: int, states, y, status):
+        job, fault = block[k], starts[k][1]
         if status != 0 and not (np.all(np.isfinite(states)) and np.all(np.isfinite(y))):
             if diverged is not None:
                 return diverged(job)
@@ -381,10 +405,30 @@ def _run_whole(
         res = _result(controller, ref, states[:n], y, job.gains, job.mu, rows, meta, status)
         return res if reduce is None else reduce(job, res)
 
-    if threads == 1 or len(block) == 1:
-        return [one(k) for k in range(len(block))]
+    def inputs(k: int):
+        job = block[k]
+        return tuple(np.ascontiguousarray(v, dtype=float) for v in (job.gains, job.mu, job.theta))
+
+    def one(k: int) -> list:
+        x0, fault = starts[k]
+        gains, mu, theta = inputs(k)
+        return [finish(k, *_iterate(run, refs, hands, fault, x0, gains, mu, theta=theta))]
+
+    def group(ks: range) -> list:
+        outs = [(np.empty((n + 1, starts[k][0].size)), np.empty((n, N_Y))) for k in ks]
+        gains, mu, theta = (list(v) for v in zip(*(inputs(k) for k in ks), strict=True))
+        x0, fault = [starts[k][0] for k in ks], [starts[k][1] for k in ks]
+        status = _iterate_lanes(lane_run, refs, hands, fault, x0, gains, mu, outs, theta)
+        return [finish(k, st, y, s) for k, (st, y), s in zip(ks, outs, status, strict=True)]
+
+    if lane_run is not None:
+        tasks, work = [range(k, min(k + lanes.LANES, len(block))) for k in range(0, len(block), lanes.LANES)], group
+    else:
+        tasks, work = list(range(len(block))), one
+    if threads == 1 or len(tasks) == 1:
+        return [r for t in tasks for r in work(t)]
     with concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="pbsm-ensemble") as pool:
-        return list(pool.map(one, range(len(block))))
+        return [r for rs in pool.map(work, tasks) for r in rs]
 
 
 def _run_block(
@@ -400,10 +444,12 @@ def _run_block(
     threads: int = 1,
     diverged=None,
     nominal=None,
+    lane_run=None,
 ) -> list:
-    """The results (or ``reduce(job, result)``) of the jobs of one block of at most ``width`` runs."""
+    """The results (or ``reduce(job, result)``) of the jobs of one block of at most ``width`` runs
+    (``lane_run``: see :func:`_run_whole`)."""
     if isinstance(run, ChunkRunner):
-        return _run_whole(run, ctl, controller, ref, block, threads, reduce, diverged, nominal)
+        return _run_whole(run, ctl, controller, ref, block, threads, reduce, diverged, nominal, lane_run)
     n = len(ref)
     n_pad = refs.shape[1]
     count = len(block)
@@ -484,10 +530,12 @@ def _block_task(shared: _Shared, ref, controller: str, block: list, width: int, 
     whose compiled loop for the controller is built or loaded once)."""
     ctrl = get_controller(controller)
     run = _runner(shared.man, shared.ctl, ctrl, shared.keys, width, shared.threads)
-    refs, hands = (None, None) if isinstance(run, ChunkRunner) else _padded_inputs(ref)
+    whole = isinstance(run, ChunkRunner)
+    refs, hands = (None, None) if whole else _padded_inputs(ref)
     reduce = functools.partial(reduce_run, shared.exp)
+    lane_run = _lanes(shared.man, shared.ctl, ctrl, shared.keys, whole, len(block))
     return _run_block(
-        run, shared.ctl, ctrl, ref, refs, hands, block, width, reduce, shared.threads, diverged, shared.man
+        run, shared.ctl, ctrl, ref, refs, hands, block, width, reduce, shared.threads, diverged, shared.man, lane_run
     )
 
 

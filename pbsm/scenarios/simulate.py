@@ -52,6 +52,7 @@ __all__ = [
     "nominal_faults",
     "initial_state_from",
     "chunk_runner",
+    "lane_runner",
     "ChunkRunner",
     "chunk_name",
     "reference_rows",
@@ -430,18 +431,27 @@ def lane_runner(
     controller: Controller,
     payload: bool = False,
     model_man: Manipulator | None = None,
+    plant_params: tuple[str, ...] = (),
 ) -> tuple[lanes.LaneSteps, bool] | None:
-    """The closed-loop step on :data:`pbsm.lanes.LANES` runs at a time (:func:`pbsm.lanes.compile_lanes`)
-    and whether its statuses can be trusted (:func:`_reports_nonfinite`); ``None`` where lanes are not
-    available (then a batch runs the single-run loop).  Built once per key, as :func:`chunk_runner`."""
+    """The closed-loop step (:func:`closed_loop_step`) on :data:`pbsm.lanes.LANES` runs at a time
+    (:func:`pbsm.lanes.compile_lanes`) and whether its statuses can be trusted
+    (:func:`_reports_nonfinite`); ``None`` where lanes are not available (then a batch runs the
+    single-run loop).  Built once per key, as :func:`chunk_runner`; its statuses are trusted only
+    where the single-run loop's are too (:func:`chunk_runner`), so that a run's checks do not depend
+    on whether it ran in lanes."""
     controller = get_controller(controller)
-    key = (man, ctl, controller, payload, model_man)
+    plant_params = tuple(plant_params)
+    key = (man, ctl, controller, payload, model_man, plant_params)
     if key not in _LANE_RUNNERS:
-        step = closed_loop_step(man, ctl, controller, payload, model_man)
+        step = closed_loop_step(man, ctl, controller, payload, model_man, plant_params)
         name = chunk_name(step) + "_lanes"
-        tag = "_payload" if payload else ""
+        tag = ("_payload" if payload else "") + ("_parametric" if plant_params else "")
         steps = lanes.compile_lanes(step, name, f"pbsm_lanes_{controller.ident}{tag}")
-        _LANE_RUNNERS[key] = None if steps is None else (steps, _reports_nonfinite(steps))
+        single = chunk_runner(man, ctl, controller, True, payload, model_man, plant_params).checks_finite
+        if steps is None or (single and not _reports_nonfinite(steps)):
+            _LANE_RUNNERS[key] = None  # no lanes, or lanes whose statuses would not hold where the loop's do
+        else:
+            _LANE_RUNNERS[key] = (steps, single)
     return _LANE_RUNNERS[key]
 
 
@@ -815,15 +825,22 @@ def _iterate(
     return states, y, None
 
 
-def _iterate_lanes(steps: lanes.LaneSteps, trusted: bool, refs, hands, fault_in, x0, gains, mus, outs) -> list:
-    """Up to :data:`pbsm.lanes.LANES` runs of the lanes' loop at once (:func:`lane_runner`), one per
-    model error in ``mus``, into the state and output arrays ``outs`` (a pair per run), as
-    :func:`_iterate` runs one; returns each run's status (``None`` where not ``trusted``)."""
+def _iterate_lanes(
+    lane_run: tuple[lanes.LaneSteps, bool], refs, hands, fault_in, x0, gains, mu, outs, theta=None
+) -> list:
+    """Up to :data:`pbsm.lanes.LANES` runs at once through the lanes' loop (:func:`lane_runner`), into the
+    state and output arrays ``outs`` (a pair per run), as :func:`_iterate` runs one: ``x0``,
+    ``fault_in``, ``gains``, ``mu`` and ``theta`` are each one array that every run reads or a list
+    of one per run.  Returns each run's status (``None`` where the loop's are not trusted)."""
+    steps, trusted = lane_run
     n_pad = hands.shape[0]
-    for states, _ in outs:
-        states[0] = x0
-    held = (4, 5) if fault_in.shape[0] == n_pad else (3, 4, 5)
-    args = (x0, refs, hands, fault_in, gains, list(mus))
+    for k, (states, _) in enumerate(outs):
+        states[0] = x0[k] if isinstance(x0, list) else x0
+    per_sample_faults = (fault_in[0] if isinstance(fault_in, list) else fault_in).shape[0] == n_pad
+    held = (4, 5) if per_sample_faults else (3, 4, 5)
+    args = (x0, refs, hands, fault_in, gains, mu)
+    if theta is not None:
+        args, held = (*args, theta), (*held, 6)
     status = steps(n_pad, args, ([st[1:] for st, _ in outs], [y for _, y in outs]), held)
     return [s if trusted else None for s in status]
 
@@ -938,8 +955,6 @@ def simulate_batch(
     lane_run = None
     if run.steps is not None and mus.shape[1] > 1:
         lane_run = lane_runner(man, ctl, controller, _has_payload(ref), model_man)
-        if lane_run is not None and run.checks_finite and not lane_run[1]:
-            lane_run = None  # the single-run loop's statuses hold, the lanes' would not: run it
     width = lanes.LANES if lane_run is not None else 1  # runs of one call
     n = len(ref)
     refs, hands, fault_in, faults, x0 = _sample_inputs(man, ctl, controller, ref, run)
@@ -956,7 +971,7 @@ def simulate_batch(
     def iterate(bs: range, outs) -> list:
         mu = [np.ascontiguousarray(mus[:, b]) for b in bs]
         if lane_run is not None:
-            return _iterate_lanes(*lane_run, refs, hands, fault_in, x0, gains, mu, outs)
+            return _iterate_lanes(lane_run, refs, hands, fault_in, x0, gains, mu, outs)
         return [_iterate(run, refs, hands, fault_in, x0, gains, mu[0], outs[0])[2]]
 
     def one(bs: range) -> list:
