@@ -527,10 +527,11 @@ def compile_loop(step: ca.Function, n: int, name: str, libname: str) -> tuple[ca
         return fns[name], None
 
 
-def build_library(source: str, libname: str) -> Path | None:
+def build_library(source: str, libname: str, flags: Sequence[str] = ()) -> Path | None:
     """Build C ``source`` (self-contained) into a shared library in the build cache, as
-    :func:`compile_functions` builds CasADi's, and return its path; ``None`` with one
-    :class:`CompileWarning` when it cannot be built (no compiler, no cache, a failed build).
+    :func:`compile_functions` builds CasADi's (with :data:`CFLAGS` and ``flags``), and return its
+    path; ``None`` with one :class:`CompileWarning` when it cannot be built (no compiler, no cache, a
+    failed build).
 
     The library is named after the SHA-256 of the source and the command and stamped; a valid one is
     used where it is."""
@@ -538,7 +539,7 @@ def build_library(source: str, libname: str) -> Path | None:
     if cc is None:
         _warn_once("library", f"no C compiler found: {libname} is not built")
         return None
-    cmd = [cc, *CFLAGS]
+    cmd = [cc, *CFLAGS, *flags]
     digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
     name = f"{libname}-{digest}.so"
     raw = os.environ.get("PBSM_CACHE_DIR")

@@ -31,7 +31,7 @@ import numpy as np
 
 from pbsm import compile
 
-__all__ = ["LANES", "available", "supported", "lane_source", "LaneSteps", "compile_lanes"]
+__all__ = ["LANES", "FLAGS", "available", "supported", "lane_source", "LaneSteps", "compile_lanes"]
 
 LANES = 4
 """Runs per vector: four doubles in an AVX register."""
@@ -334,6 +334,14 @@ static __m256d {name}_gather(const double* const* p, long long offset, long long
 """
 
 
+FLAGS = ("-fschedule-insns", "-fsched-pressure")
+"""Added to :data:`pbsm.compile.CFLAGS` for the lanes' library: GCC's scheduling before register
+allocation (off by default on x86), which orders the instructions only, so the results are the same
+bit for bit; four runs of the 10 s circle took 0.946x the time without it, twice (medians of 20
+alternating rounds on the 2-core machine).  The single-run step gained nothing measurable from it
+(0.97-0.99x, within the machine's noise), so its build is left as it is."""
+
+
 def available() -> bool:
     """Whether this build runs lanes: the compiler targets AVX (:func:`pbsm.compile.host_flags`)."""
     return "-mavx2" in compile.CFLAGS
@@ -345,7 +353,7 @@ def compile_lanes(step: ca.Function, name: str, libname: str) -> LaneSteps | Non
     an operation they do not write, no compiler: then a batch runs the single-run loop)."""
     if not available() or supported(step) is not None:
         return None
-    lib = compile.build_library(lane_source(step, name), libname)
+    lib = compile.build_library(lane_source(step, name), libname, FLAGS)
     if lib is None:
         return None
     try:

@@ -154,16 +154,16 @@ def test_slices_and_padding_lanes_change_nothing(man, ctl, circle, monkeypatch):
         steps(n, [x0, refs, hands, fault_in, gains, mus[:2]], [[None] * 3, [None] * 3], held=(3, 4, 5))
 
 
-@pytest.mark.skipif(not compile.host_flags(), reason="the portable build is the only one here")
-def test_the_processors_flags_change_no_result(man, ctl, circle, monkeypatch, tmp_path):
+def test_the_build_flags_change_no_result(man, ctl, circle, monkeypatch, tmp_path):
+    # the project's flags, the processor's included, against a plain -O2 build
     spec, gains, ref = circle
     monkeypatch.setenv("PBSM_CACHE_DIR", str(tmp_path))
     step = simulate.closed_loop_step(man, ctl, spec)
     refs, hands, fault_in, x0 = _lane_inputs(man, ctl, spec, ref)
     mu = np.asarray(ctl.model_error.vector(1.0))
-    portable = tuple(f for f in compile.CFLAGS if f not in compile.AVX2_FLAGS)
+    plain = ("-O2", "-fPIC", "-shared", "-std=gnu89")
     runs = []
-    for flags in (compile.CFLAGS, portable):
+    for flags in (compile.CFLAGS, plain):
         monkeypatch.setattr(compile, "CFLAGS", flags)
         _, steps = compile.compile_loop(step, 10, "flags_loop", "pbsm_flags_test")
         out = (np.empty((len(ref), x0.size)), np.empty((len(ref), simulate.N_Y)))
