@@ -47,10 +47,13 @@ __all__ = [
     "LOOP_NONFINITE",
     "LOOP_INPUT_NONFINITE",
     "loop_source",
+    "finite_source",
     "nonfinite_constants_stay_inside",
     "compile_functions",
     "compile_loop",
     "LoopSteps",
+    "step_count",
+    "array_address",
     "BufferedCall",
 ]
 
@@ -174,6 +177,24 @@ def nonfinite_constants_stay_inside(step: ca.Function) -> bool:
     return True
 
 
+def finite_source(name: str, real: str = "casadi_real", integer: str = "casadi_int") -> str:
+    """C of ``static int {name}_finite(const real* o, integer m)``: whether the ``m`` values at ``o`` are all
+    finite, by four sums of ``x - x`` (0 for a finite ``x``, NaN otherwise), which vectorise."""
+    return f"""static int {name}_finite(const {real}* o, {integer} m) {{
+  /* four sums of x - x (which vectorise, where an OR of comparisons did not): 0 exactly if all are finite */
+  {real} d[4] = {{0, 0, 0, 0}};
+  {integer} k;
+  for (k = 0; k + 4 <= m; k += 4) {{
+    d[0] += o[k] - o[k];
+    d[1] += o[k + 1] - o[k + 1];
+    d[2] += o[k + 2] - o[k + 2];
+    d[3] += o[k + 3] - o[k + 3];
+  }}
+  for (; k < m; k++) d[0] += o[k] - o[k];
+  return d[0] + d[1] + d[2] + d[3] == 0;
+}}"""
+
+
 def loop_source(step: ca.Function, n: int, name: str) -> str:
     """C source of ``name``: ``n`` calls of the generated ``step`` (in the same translation unit) in a loop.
 
@@ -234,19 +255,7 @@ def loop_source(step: ca.Function, n: int, name: str) -> str:
 #include <fenv.h>
 static const casadi_int {name}_sp_in[{n_in}][3] = {{{sp_in}}};
 static const casadi_int {name}_sp_out[{n_out}][3] = {{{sp_out}}};
-static int {name}_finite(const casadi_real* o, casadi_int m) {{
-  /* four sums of x - x (which vectorise, where an OR of comparisons did not): 0 exactly if all are finite */
-  casadi_real d[4] = {{0, 0, 0, 0}};
-  casadi_int k;
-  for (k = 0; k + 4 <= m; k += 4) {{
-    d[0] += o[k] - o[k];
-    d[1] += o[k + 1] - o[k + 1];
-    d[2] += o[k + 2] - o[k + 2];
-    d[3] += o[k + 3] - o[k + 3];
-  }}
-  for (; k < m; k++) d[0] += o[k] - o[k];
-  return d[0] + d[1] + d[2] + d[3] == 0;
-}}
+{finite_source(name)}
 CASADI_SYMBOL_EXPORT int {name}_steps(casadi_int n, casadi_int held, const casadi_real** arg, casadi_real** res,
                                       casadi_int* iw, casadi_real* w, int mem) {{
   static const casadi_int size_in[{n_in}] = {{{ints(size_in)}}}, size_out[{n_out}] = {{{ints(size_out)}}};
@@ -644,6 +653,33 @@ def _in_temp(functions, loops, cmd, source, libname, name, reason) -> tuple[dict
     return fns, lib
 
 
+def step_count(name: str, n) -> int:
+    """``n`` as the number of calls of a compiled loop ``name``: a positive whole number, else ValueError."""
+    try:
+        steps = operator.index(n)
+    except TypeError:
+        steps = 0
+    if steps < 1:
+        raise ValueError(f"{name}: {n!r} steps; it takes a positive whole number")
+    return steps
+
+
+def array_address(name: str, a, rows: int, width: int, what: str, writable: bool = False) -> int | None:
+    """The address of ``a`` for the compiled loop ``name`` (``None`` for ``None``), once it is checked to be
+    a C-contiguous float64 array of ``rows`` rows of ``width`` (a 1-D one of exactly that size; more rows
+    may follow) and, if ``writable``, writable: the C code trusts the sizes, so a ValueError here names
+    ``what`` instead."""
+    if a is None:
+        return None
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+        raise ValueError(f"{name}: {what} must be a C-contiguous float64 array")
+    if (a.size != rows * width) if a.ndim < 2 else (a.size < rows * width or a.shape[-1] != width):
+        raise ValueError(f"{name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
+    if writable and not a.flags.writeable:
+        raise ValueError(f"{name}: {what} is read-only; the loop writes it")
+    return a.ctypes.data
+
+
 class LoopSteps:
     """A compiled loop (:func:`loop_source`) over a run of any length: ``{name}_steps``, called through ctypes.
 
@@ -671,25 +707,8 @@ class LoopSteps:
         self._work = (fn.sz_iw(), fn.sz_w())
         self._local = threading.local()
 
-    def _pointer(self, a, rows: int, width: int, what: str, writable: bool = False) -> int | None:
-        if a is None:
-            return None
-        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
-            raise ValueError(f"{self.name}: {what} must be a C-contiguous float64 array")
-        if (a.size != rows * width) if a.ndim < 2 else (a.size < rows * width or a.shape[-1] != width):
-            raise ValueError(f"{self.name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
-        if writable and not a.flags.writeable:
-            raise ValueError(f"{self.name}: {what} is read-only; the loop writes it")
-        return a.ctypes.data
-
     def __call__(self, n: int, args: Sequence, res: Sequence, held: Sequence[int] = ()) -> int:
-        try:
-            steps = operator.index(n)
-        except TypeError:
-            steps = 0
-        if steps < 1:
-            raise ValueError(f"{self.name}: {n!r} steps; it takes a positive whole number")
-        n = steps
+        n = step_count(self.name, n)
         if len(args) != len(self.size_in) or len(res) != len(self.size_out):
             raise ValueError(f"{self.name} takes {len(self.size_in)} inputs and {len(self.size_out)} outputs")
         held_bits = 0
@@ -698,9 +717,10 @@ class LoopSteps:
                 raise ValueError(f"{self.name}: held input {i}; only inputs 1 to {len(self.size_in) - 1} can be")
             held_bits |= 1 << i
         inputs = [
-            self._pointer(a, 1 if i == 0 or i in held else n, self.size_in[i], f"input {i}") for i, a in enumerate(args)
+            array_address(self.name, a, 1 if i == 0 or i in held else n, self.size_in[i], f"input {i}")
+            for i, a in enumerate(args)
         ]
-        outputs = [self._pointer(a, n, self.size_out[i], f"output {i}", True) for i, a in enumerate(res)]
+        outputs = [array_address(self.name, a, n, self.size_out[i], f"output {i}", True) for i, a in enumerate(res)]
         work = self._local.__dict__.get("work")
         if work is None:
             work = self._local.work = (np.zeros(self._work[0] + 1, dtype=np.int64), np.zeros(self._work[1] + 1))

@@ -22,7 +22,6 @@ period, lane by lane: a vector sincos would not be glibc's to the bit).
 from __future__ import annotations
 
 import ctypes
-import operator
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -237,18 +236,7 @@ def lane_source(step: ca.Function, name: str) -> str:
 static inline void {name}_lane({params_in}, {params_out}) {{
 {body}
 }}
-static int {name}_finite(const double* o, long long m) {{
-  double d[4] = {{0, 0, 0, 0}};
-  long long k;
-  for (k = 0; k + 4 <= m; k += 4) {{
-    d[0] += o[k] - o[k];
-    d[1] += o[k + 1] - o[k + 1];
-    d[2] += o[k + 2] - o[k + 2];
-    d[3] += o[k + 3] - o[k + 3];
-  }}
-  for (; k < m; k++) d[0] += o[k] - o[k];
-  return d[0] + d[1] + d[2] + d[3] == 0;
-}}
+{compile.finite_source(name, "double", "long long")}
 static __m256d {name}_gather(const double* const* p, long long offset, long long j, int shared) {{
   if (shared) return p[0] ? _mm256_set1_pd(p[0][offset + j]) : V_ZERO;
   return _mm256_set_pd(p[3] ? p[3][offset + j] : 0, p[2] ? p[2][offset + j] : 0,
@@ -384,24 +372,8 @@ class LaneSteps:
         self.size_in = tuple(step.size1_in(i) for i in range(step.n_in()))
         self.size_out = tuple(step.size1_out(i) for i in range(step.n_out()))
 
-    def _pointer(self, a, rows: int, width: int, what: str, writable: bool = False) -> int | None:
-        if a is None:
-            return None
-        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
-            raise ValueError(f"{self.name}: {what} must be a C-contiguous float64 array")
-        if (a.size != rows * width) if a.ndim < 2 else (a.size < rows * width or a.shape[-1] != width):
-            raise ValueError(f"{self.name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
-        if writable and not a.flags.writeable:
-            raise ValueError(f"{self.name}: {what} is read-only; the loop writes it")
-        return a.ctypes.data
-
     def __call__(self, n: int, args: Sequence, res: Sequence, held: Sequence[int] = ()) -> list[int]:
-        try:
-            steps = operator.index(n)
-        except TypeError:
-            steps = 0
-        if steps < 1:
-            raise ValueError(f"{self.name}: {n!r} steps; it takes a positive whole number")
+        steps = compile.step_count(self.name, n)
         if len(args) != len(self.size_in) or len(res) != len(self.size_out):
             raise ValueError(f"{self.name} takes {len(self.size_in)} inputs and {len(self.size_out)} outputs")
         runs = len(res[0])
@@ -417,12 +389,12 @@ class LaneSteps:
             if len(per_run) != runs:
                 raise ValueError(f"{self.name}: input {i} has {len(per_run)} arrays for {runs} runs")
             rows = 1 if i == 0 or i in held else steps
-            ptrs = [self._pointer(x, rows, self.size_in[i], f"input {i}") for x in per_run]
+            ptrs = [compile.array_address(self.name, x, rows, self.size_in[i], f"input {i}") for x in per_run]
             inputs.append(ptrs + [ptrs[0]] * (LANES - runs))
         outputs = []
         for i, r in enumerate(res):
             per_run = list(r) if r is not None else [None] * runs
-            ptrs = [self._pointer(x, steps, self.size_out[i], f"output {i}", True) for x in per_run]
+            ptrs = [compile.array_address(self.name, x, steps, self.size_out[i], f"output {i}", True) for x in per_run]
             outputs.append(ptrs + [None] * (LANES - runs))
         status = [0] * runs
         # a long run in slices, each lane's slice starting from the state its slice before wrote (a
