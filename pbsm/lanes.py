@@ -15,7 +15,7 @@ the four runs, such as a batch's reference, read once), every lane's outputs wri
 arrays, and each lane's status (finite outputs, finite inputs) returned.  :class:`LaneSteps` calls
 it.  It is built where the compiler targets AVX2 (:func:`pbsm.compile.host_flags`); elsewhere a batch
 runs the scalar loop.  On the 2-core development machine four runs of the closed loop in lanes took
-0.42x the time of the four run one after the other (half of what is left is the 48 sincos calls a
+0.42x the time of the four runs one after the other (half of what is left is the 48 sincos calls a
 period, lane by lane: a vector sincos would not be glibc's to the bit).
 """
 
