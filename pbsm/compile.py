@@ -18,6 +18,7 @@ import hashlib
 import math
 import operator
 import os
+import platform
 import shutil
 import signal
 import stat
@@ -34,7 +35,10 @@ import numpy as np
 from pbsm import atomic
 
 __all__ = [
+    "AVX2_FLAGS",
     "CFLAGS",
+    "host_flags",
+    "build_library",
     "CompileWarning",
     "cache_dir",
     "c_compiler",
@@ -43,19 +47,50 @@ __all__ = [
     "LOOP_NONFINITE",
     "LOOP_INPUT_NONFINITE",
     "loop_source",
+    "finite_source",
     "nonfinite_constants_stay_inside",
     "compile_functions",
     "compile_loop",
     "LoopSteps",
+    "step_count",
+    "array_address",
     "BufferedCall",
 ]
 
+AVX2_FLAGS = ("-mavx2", "-mno-fma")
+"""The flags :func:`host_flags` adds on an x86-64 processor with AVX2.  AVX's three-operand instructions
+spare the register copies of SSE's two-operand ones (the closed-loop step 3 % faster, 11 % fewer
+instructions), and :mod:`pbsm.lanes` runs four runs in one AVX register.  ``-mno-fma``: AVX2 alone
+brings no fused multiply-add, but the processors that have it have FMA too, and with ``-mfma`` GCC 12
+fused a multiplication into an addition even under ``-ffp-contract=off`` (its vectoriser's fmaddsub
+pattern), which moved a state of the 10 s circle by 2.8e-17; without FMA the results are the portable
+build's bit for bit (tested)."""
+
+
+_CPUINFO = Path("/proc/cpuinfo")
+
+
+def host_flags() -> tuple[str, ...]:
+    """The flags that fit this processor: :data:`AVX2_FLAGS` on x86-64 with AVX2 (Linux's
+    ``/proc/cpuinfo``), else none.  A library's cache name holds the whole command, so a cache shared
+    with a machine without AVX2 gives that machine a library of its own, never this one."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return ()
+    try:
+        text = _CPUINFO.read_text(errors="replace")
+    except OSError:
+        return ()
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    return AVX2_FLAGS if "avx2" in flags else ()
+
+
 # -fno-semantic-interposition and -std=gnu89 (CasADi's pre-C99 branch: fmax/fmin as comparisons) let the
-# helpers inline instead of going through the PLT; -fno-math-errno an inline sqrt.  No -march=native:
-# a cached library may be shared across machines.  Results are bit-identical to -O2 -std=c99.  Nothing
-# that assumes finite maths or drops the floating-point flags (-ffast-math, -ffinite-math-only,
+# helpers inline instead of going through the PLT; -fno-math-errno an inline sqrt.  No -march=native
+# (which brings FMA, see AVX2_FLAGS); the processor's flags are host_flags(), and a cached library may
+# be shared across machines because its name holds them.  Results are bit-identical to -O2 -std=c99.
+# Nothing that assumes finite maths or drops the floating-point flags (-ffast-math, -ffinite-math-only,
 # -fno-trapping-math): the compiled loop relies on both to know its outputs are finite (loop_source).
-CFLAGS = ("-O3", "-fPIC", "-shared", "-std=gnu89", "-fno-semantic-interposition", "-fno-math-errno")
+CFLAGS = ("-O3", "-fPIC", "-shared", "-std=gnu89", "-fno-semantic-interposition", "-fno-math-errno", *host_flags())
 _warned: set[str] = set()
 _temp_cache: Path | None = None
 
@@ -142,6 +177,24 @@ def nonfinite_constants_stay_inside(step: ca.Function) -> bool:
     return True
 
 
+def finite_source(name: str, real: str = "casadi_real", integer: str = "casadi_int") -> str:
+    """C of ``static int {name}_finite(const real* o, integer m)``: whether the ``m`` values at ``o`` are all
+    finite, by four sums of ``x - x`` (0 for a finite ``x``, NaN otherwise), which vectorise."""
+    return f"""static int {name}_finite(const {real}* o, {integer} m) {{
+  /* four sums of x - x (which vectorise, where an OR of comparisons did not): 0 exactly if all are finite */
+  {real} d[4] = {{0, 0, 0, 0}};
+  {integer} k;
+  for (k = 0; k + 4 <= m; k += 4) {{
+    d[0] += o[k] - o[k];
+    d[1] += o[k + 1] - o[k + 1];
+    d[2] += o[k + 2] - o[k + 2];
+    d[3] += o[k + 3] - o[k + 3];
+  }}
+  for (; k < m; k++) d[0] += o[k] - o[k];
+  return d[0] + d[1] + d[2] + d[3] == 0;
+}}"""
+
+
 def loop_source(step: ca.Function, n: int, name: str) -> str:
     """C source of ``name``: ``n`` calls of the generated ``step`` (in the same translation unit) in a loop.
 
@@ -202,19 +255,7 @@ def loop_source(step: ca.Function, n: int, name: str) -> str:
 #include <fenv.h>
 static const casadi_int {name}_sp_in[{n_in}][3] = {{{sp_in}}};
 static const casadi_int {name}_sp_out[{n_out}][3] = {{{sp_out}}};
-static int {name}_finite(const casadi_real* o, casadi_int m) {{
-  /* four sums of x - x (which vectorise, where an OR of comparisons did not): 0 exactly if all are finite */
-  casadi_real d[4] = {{0, 0, 0, 0}};
-  casadi_int k;
-  for (k = 0; k + 4 <= m; k += 4) {{
-    d[0] += o[k] - o[k];
-    d[1] += o[k + 1] - o[k + 1];
-    d[2] += o[k + 2] - o[k + 2];
-    d[3] += o[k + 3] - o[k + 3];
-  }}
-  for (; k < m; k++) d[0] += o[k] - o[k];
-  return d[0] + d[1] + d[2] + d[3] == 0;
-}}
+{finite_source(name)}
 CASADI_SYMBOL_EXPORT int {name}_steps(casadi_int n, casadi_int held, const casadi_real** arg, casadi_real** res,
                                       casadi_int* iw, casadi_real* w, int mem) {{
   static const casadi_int size_in[{n_in}] = {{{ints(size_in)}}}, size_out[{n_out}] = {{{ints(size_out)}}};
@@ -488,6 +529,50 @@ def compile_loop(step: ca.Function, n: int, name: str, libname: str) -> tuple[ca
         return fns[name], None
 
 
+def build_library(source: str, libname: str, flags: Sequence[str] = ()) -> Path | None:
+    """Build C ``source`` (self-contained) into a shared library in the build cache, as
+    :func:`compile_functions` builds CasADi's (with :data:`CFLAGS` and ``flags``), and return its
+    path; ``None`` with one :class:`CompileWarning` when it cannot be built (no compiler, no cache, a
+    failed build).
+
+    The library is named after the SHA-256 of the source and the command and stamped; a valid one is
+    used where it is."""
+    cc = c_compiler()
+    if cc is None:
+        _warn_once("library", f"no C compiler found: {libname} is not built")
+        return None
+    cmd = [cc, *CFLAGS, *flags]
+    digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
+    name = f"{libname}-{digest}.so"
+    raw = os.environ.get("PBSM_CACHE_DIR")
+    home = cache_dir() / name if raw is None or raw.strip() else None
+    if home is not None and _verified(home):
+        return home
+    for attempt in range(2):
+        folder = _usable_cache() if attempt == 0 else _fallback_cache()
+        if folder is None:
+            break
+        atomic.remove_orphans(folder)
+        lib = folder / name
+        try:
+            failure = None if _verified(lib) else _build(cmd, source, libname, lib)
+        except OSError as err:  # a cache that looked writable is not: once more in the temporary one
+            if folder == _temp_cache:
+                break
+            _warn_once(
+                "cache",
+                f"the build cache {folder} cannot be written ({err.strerror or err}): building "
+                f"in a temporary cache for this run",
+            )
+            continue
+        if failure is not None:
+            _warn_once("library", f"{failure}: {libname} is not built")
+            return None
+        return lib
+    _warn_once("library", f"no build cache can be written: {libname} is not built")
+    return None
+
+
 def _load(functions, libname, loops, cflags: Sequence[str] = CFLAGS) -> tuple[dict[str, ca.Function], Path | None]:
     """The functions by name (:func:`compile_functions`) and the library they were loaded from (None: VM)."""
     loops = dict(loops or {})
@@ -561,6 +646,33 @@ def _in_temp(functions, loops, cmd, source, libname, name, reason) -> tuple[dict
     return fns, lib
 
 
+def step_count(name: str, n) -> int:
+    """``n`` as the number of calls of a compiled loop ``name``: a positive whole number, else ValueError."""
+    try:
+        steps = operator.index(n)
+    except TypeError:
+        steps = 0
+    if steps < 1:
+        raise ValueError(f"{name}: {n!r} steps; it takes a positive whole number")
+    return steps
+
+
+def array_address(name: str, a, rows: int, width: int, what: str, writable: bool = False) -> int | None:
+    """The address of ``a`` for the compiled loop ``name`` (``None`` for ``None``), once it is checked to be
+    a C-contiguous float64 array of ``rows`` rows of ``width`` (a 1-D one of exactly that size; more rows
+    may follow) and, if ``writable``, writable: the C code trusts the sizes, so a ValueError here names
+    ``what`` instead."""
+    if a is None:
+        return None
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+        raise ValueError(f"{name}: {what} must be a C-contiguous float64 array")
+    if (a.size != rows * width) if a.ndim < 2 else (a.size < rows * width or a.shape[-1] != width):
+        raise ValueError(f"{name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
+    if writable and not a.flags.writeable:
+        raise ValueError(f"{name}: {what} is read-only; the loop writes it")
+    return a.ctypes.data
+
+
 class LoopSteps:
     """A compiled loop (:func:`loop_source`) over a run of any length: ``{name}_steps``, called through ctypes.
 
@@ -588,25 +700,8 @@ class LoopSteps:
         self._work = (fn.sz_iw(), fn.sz_w())
         self._local = threading.local()
 
-    def _pointer(self, a, rows: int, width: int, what: str, writable: bool = False) -> int | None:
-        if a is None:
-            return None
-        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
-            raise ValueError(f"{self.name}: {what} must be a C-contiguous float64 array")
-        if (a.size != rows * width) if a.ndim < 2 else (a.size < rows * width or a.shape[-1] != width):
-            raise ValueError(f"{self.name}: {what} has shape {a.shape}; it needs {rows} rows of {width}")
-        if writable and not a.flags.writeable:
-            raise ValueError(f"{self.name}: {what} is read-only; the loop writes it")
-        return a.ctypes.data
-
     def __call__(self, n: int, args: Sequence, res: Sequence, held: Sequence[int] = ()) -> int:
-        try:
-            steps = operator.index(n)
-        except TypeError:
-            steps = 0
-        if steps < 1:
-            raise ValueError(f"{self.name}: {n!r} steps; it takes a positive whole number")
-        n = steps
+        n = step_count(self.name, n)
         if len(args) != len(self.size_in) or len(res) != len(self.size_out):
             raise ValueError(f"{self.name} takes {len(self.size_in)} inputs and {len(self.size_out)} outputs")
         held_bits = 0
@@ -615,9 +710,10 @@ class LoopSteps:
                 raise ValueError(f"{self.name}: held input {i}; only inputs 1 to {len(self.size_in) - 1} can be")
             held_bits |= 1 << i
         inputs = [
-            self._pointer(a, 1 if i == 0 or i in held else n, self.size_in[i], f"input {i}") for i, a in enumerate(args)
+            array_address(self.name, a, 1 if i == 0 or i in held else n, self.size_in[i], f"input {i}")
+            for i, a in enumerate(args)
         ]
-        outputs = [self._pointer(a, n, self.size_out[i], f"output {i}", True) for i, a in enumerate(res)]
+        outputs = [array_address(self.name, a, n, self.size_out[i], f"output {i}", True) for i, a in enumerate(res)]
         work = self._local.__dict__.get("work")
         if work is None:
             work = self._local.work = (np.zeros(self._work[0] + 1, dtype=np.int64), np.zeros(self._work[1] + 1))
