@@ -499,7 +499,7 @@ def compile_functions(
     functions: Sequence[ca.Function],
     libname: str,
     loops: Mapping[str, tuple[ca.Function, int]] | None = None,
-    cflags: Sequence[str] = CFLAGS,
+    cflags: Sequence[str] | None = None,
 ) -> dict[str, ca.Function]:
     """Compile ``functions`` into one cached shared library and load each with ``ca.external``.
 
@@ -573,7 +573,7 @@ def build_library(source: str, libname: str, flags: Sequence[str] = ()) -> Path 
     return None
 
 
-def _load(functions, libname, loops, cflags: Sequence[str] = CFLAGS) -> tuple[dict[str, ca.Function], Path | None]:
+def _load(functions, libname, loops, cflags: Sequence[str] | None = None) -> tuple[dict[str, ca.Function], Path | None]:
     """The functions by name (:func:`compile_functions`) and the library they were loaded from (None: VM)."""
     loops = dict(loops or {})
     cc = c_compiler()
@@ -582,7 +582,7 @@ def _load(functions, libname, loops, cflags: Sequence[str] = CFLAGS) -> tuple[di
     steps = list({id(step): step for step, _ in loops.values() if all(step is not fn for fn in functions)}.values())
     source, _ = generate_source([*functions, *steps], libname)
     source += "".join(loop_source(step, n, name) for name, (step, n) in loops.items())
-    cmd = [cc, *cflags]
+    cmd = [cc, *(CFLAGS if cflags is None else cflags)]
     digest = hashlib.sha256((source + "\0" + " ".join(cmd)).encode()).hexdigest()[:20]
     name = f"{libname}-{digest}.so"
     names = [*(fn.name() for fn in functions), *loops]
