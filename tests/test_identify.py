@@ -251,3 +251,16 @@ def test_coverage_over_drawn_arms_of_a_designed_excitation(man, short_design):
             total += 1
     level = load_identification().fit.interval_level
     assert inside >= binom.ppf(0.05, total, level), (inside, total)
+
+
+def test_a_fit_estimated_longer_than_its_limit_says_so_before_it_starts(log, tmp_path):
+    settings = tmp_path / "ident.toml"
+    settings.write_text("[fit]\nmax_minutes = 1e-6\nmax_iterations = 1\n")  # any fit is longer; stop after one
+    proc = run_pbsm(
+        "identify", str(log.source), "--params", "arm.link1.mass_kg", "--identification", str(settings),
+        "--out", str(tmp_path / "arm.toml"),
+    )  # fmt: skip
+    lines = proc.stderr.splitlines()
+    warned = next(i for i, ln in enumerate(lines) if ln.startswith("pbsm: estimated wall time of the fit"))
+    first = next(i for i, ln in enumerate(lines) if "iteration 0," in ln)
+    assert warned < first
