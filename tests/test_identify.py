@@ -264,3 +264,20 @@ def test_a_fit_estimated_longer_than_its_limit_says_so_before_it_starts(log, tmp
     warned = next(i for i, ln in enumerate(lines) if ln.startswith("pbsm: estimated wall time of the fit"))
     first = next(i for i, ln in enumerate(lines) if "iteration 0," in ln)
     assert warned < first
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("claims",),
+        ("tune", "--controller", "pid-joint", "--plants", "1", "--budget", "2", "--held-out", "1"),
+    ],
+    ids=["claims", "tune"],
+)
+def test_claims_and_tune_take_an_identified_model(result, tmp_path, command):
+    path = tmp_path / "arm.toml"
+    path.write_text(fit.identified_toml(result))
+    proc = run_pbsm(*command, "--model", str(path))
+    # tune's exit 3 is its own verdict (no candidate of a budget of 2 meets every constraint), not a refusal
+    assert proc.returncode in ((0,) if command[0] == "claims" else (0, 3)), proc.stderr
+    assert "error" not in proc.stderr
