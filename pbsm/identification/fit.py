@@ -275,7 +275,7 @@ class _Model:
     """The compiled intervals mapped over the log, with the last Jacobian kept (IPOPT asks for the
     gradient, the constraints' Jacobian and the Hessian at the same point)."""
 
-    def __init__(self, man: Manipulator, data: _Data, fitted: Sequence[problem.Estimate], base: np.ndarray, keys):
+    def __init__(self, man: Manipulator, data: _Data, fitted: Sequence[problem.Estimate], base: np.ndarray):
         self.data = data
         self.state_prior = _state_prior(man)
         self.iv = problem.interval_functions(man, data.m)
@@ -578,7 +578,7 @@ def identifiable(log: Log, man: Manipulator, settings: Identification | None = N
     settings, data = _prepare(log, man, settings)
     ests = problem.fittable(man)
     base = np.array([e.value for e in ests])
-    model = _Model(man, data, [], base, None)
+    model = _Model(man, data, [], base)
     s0 = _initial_states(data, log, man, {})
     cov, _ = _posterior(model, s0.T.ravel(), np.arange(len(ests)), _PRIOR_INFO)
     shrink = np.sqrt(np.clip(np.diag(cov) * _PRIOR_INFO, 0.0, None))
@@ -592,17 +592,22 @@ def check_keys(man: Manipulator, keys: Sequence[str]) -> None:
     _resolve_keys(man, list(keys))
 
 
+def _at_model_values(log: Log, man: Manipulator, keys: Sequence[str], settings: Identification | None):
+    """The settings, the model of ``keys`` over ``log`` and its point at ``man``'s values (the interval
+    states from the log, as :func:`identify` starts them)."""
+    settings, data = _prepare(log, man, settings)
+    fitted = _resolve_keys(man, list(keys))
+    model = _Model(man, data, fitted, np.array([e.value for e in problem.fittable(man)]))
+    s0 = _initial_states(data, log, man, {})
+    return settings, model, np.r_[[float(e.to_unit(e.value)) for e in fitted], s0.T.ravel()]
+
+
 def information(log: Log, man: Manipulator, keys: Sequence[str], settings: Identification | None = None) -> float:
     """How much ``log`` informs the estimates ``keys`` at ``man``'s values, the others held: the
     log-determinant of their posterior information in the coordinates where their priors are uniform
     (the priors' included, so a direction the log leaves alone counts as the prior's), the states taken
     as :func:`identifiable` takes them.  Larger is better (D-optimal design)."""
-    settings, data = _prepare(log, man, settings)
-    fitted = _resolve_keys(man, list(keys))
-    ests = problem.fittable(man)
-    model = _Model(man, data, fitted, np.array([e.value for e in ests]), None)
-    s0 = _initial_states(data, log, man, {})
-    w = np.r_[[float(e.to_unit(e.value)) for e in fitted], s0.T.ravel()]
+    settings, model, w = _at_model_values(log, man, keys, settings)
     cov, _ = _posterior(model, w, model.fit_idx, _PRIOR_INFO)
     sign, logdet = np.linalg.slogdet(cov)
     return float(-logdet) if sign > 0 else -math.inf
@@ -612,12 +617,7 @@ def estimate_seconds(log: Log, man: Manipulator, keys: Sequence[str], settings: 
     """The expected wall time of :func:`identify` (s): one evaluation of the intervals' Jacobians, timed
     here, times ``expected_iterations`` (each iteration evaluates them once, plus the line search's
     cheaper predictions)."""
-    settings, data = _prepare(log, man, settings)
-    fitted = _resolve_keys(man, list(keys))
-    ests = problem.fittable(man)
-    model = _Model(man, data, fitted, np.array([e.value for e in ests]), None)
-    s0 = _initial_states(data, log, man, {})
-    w = np.r_[[float(e.to_unit(e.value)) for e in fitted], s0.T.ravel()]
+    settings, model, w = _at_model_values(log, man, keys, settings)
     t0 = time.perf_counter()
     model.blocks(w)
     model.evaluate(w)
@@ -694,7 +694,7 @@ def identify(
             raise ValueError(f"start value {value!r} of {key!r} is outside its range [{e.lo!r}, {e.hi!r}] {e.unit}")
     ests = problem.fittable(man)
     base = np.array([e.value for e in ests])
-    model = _Model(man, data, fitted, base, None)
+    model = _Model(man, data, fitted, base)
     u0 = np.array([float(e.to_unit(start.get(e.key, e.value))) for e in fitted])
     s0 = _initial_states(data, log, man, {e.key: float(e.from_unit(u)) for e, u in zip(fitted, u0, strict=True)})
     nlp = _Problem(model, settings.fit.state_damping)
